@@ -1,0 +1,60 @@
+"""Array namespaces shared by the simulator (NumPy) and the MPC model (CasADi).
+
+The maths in :mod:`omr_gym.robot`, :mod:`omr_gym.control_law` and :mod:`omr_gym.dynamics`
+is written once against the small set of operations below and evaluated either on NumPy
+arrays (the env, the batched env, the metrics) or on CasADi symbols (the MPC's prediction
+model).  That is what keeps the prediction and the simulation from drifting apart.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+__all__ = ["NUMPY", "casadi_ops", "wrap_angle"]
+
+NUMPY = SimpleNamespace(
+    name="numpy",
+    sin=np.sin,
+    cos=np.cos,
+    arcsin=np.arcsin,
+    arctan2=np.arctan2,
+    sqrt=np.sqrt,
+    abs=np.abs,
+    floor=np.floor,
+    ceil=np.ceil,
+    where=np.where,
+    maximum=np.maximum,
+    minimum=np.minimum,
+)
+
+_CASADI = None
+
+
+def casadi_ops() -> SimpleNamespace:
+    """The CasADi namespace with the same names as :data:`NUMPY` (imported lazily)."""
+    global _CASADI
+    if _CASADI is None:
+        import casadi as ca
+
+        _CASADI = SimpleNamespace(
+            name="casadi",
+            sin=ca.sin,
+            cos=ca.cos,
+            arcsin=ca.asin,
+            arctan2=ca.atan2,
+            sqrt=ca.sqrt,
+            abs=ca.fabs,
+            floor=ca.floor,
+            ceil=ca.ceil,
+            where=ca.if_else,
+            maximum=ca.fmax,
+            minimum=ca.fmin,
+        )
+    return _CASADI
+
+
+def wrap_angle(angle, xp=NUMPY):
+    """Wrap an angle in rad into (-pi, pi] (paper Eq. 7 uses the wrapped theta_e)."""
+    return angle - 2.0 * np.pi * xp.ceil((angle - np.pi) / (2.0 * np.pi))

@@ -1,0 +1,109 @@
+"""The path-following control law (paper Section 3, Eq. 7 and Eq. 9).
+
+Given the robot pose, the virtual vehicle's frame on the path and the forward velocity
+u_R, the law fixes the virtual vehicle's speed s_dot, the robot's moving direction phi and
+its rotational speed omega.  Everything it commands is u_R times a function of the state,
+which gives a closed-form largest feasible u_R for the wheel limit.
+
+All functions work on floats, NumPy arrays (any shape, element-wise) and CasADi symbols.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from omr_gym.backend import NUMPY, wrap_angle
+from omr_gym.paths import PathFrame
+from omr_gym.robot import RobotParams, wheel_speeds
+
+__all__ = [
+    "ControlGains",
+    "LawOutput",
+    "control_law",
+    "max_feasible_speed",
+    "tracking_errors",
+]
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Gains of Eq. 9 (paper values k1 = 1.1, k2 = 0.8, k3 = 10).
+
+    Attributes:
+        k1: along-track gain, 1/m. The paper's 1.1 is outside its own stated range
+            0 < k1 <= 1; it is accepted (a warning-free choice, documented in docs/).
+        k2: approach gain, dimensionless, in (0, 1) so that arcsin is defined.
+        k3: orientation gain, 1/m (omega = -k3 theta_e u_R).
+        eps: epsilon of sigma(y_e), in m; the paper does not state it.
+    """
+
+    k1: float = 1.1
+    k2: float = 0.8
+    k3: float = 10.0
+    eps: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k3", "eps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ControlGains.{name} must be a positive finite number, got {value!r}")
+        if not (0 < self.k2 < 1):
+            raise ValueError(f"ControlGains.k2 must lie in (0, 1) for arcsin, got {self.k2!r}")
+
+
+def tracking_errors(x, y, theta, frame: PathFrame, xp=NUMPY):
+    """Eq. 7: the error (x_e, y_e, theta_e) of pose (x, y, theta) in the path frame.
+
+    x_e, y_e in m (along and across the tangent), theta_e in rad wrapped into (-pi, pi].
+    """
+    dx, dy = x - frame.x, y - frame.y
+    c, s = xp.cos(frame.phi), xp.sin(frame.phi)
+    return c * dx + s * dy, -s * dx + c * dy, wrap_angle(theta - frame.theta_d, xp)
+
+
+class LawOutput(NamedTuple):
+    """What Eq. 9 commands per unit forward velocity (multiply by u_R).
+
+    k_s: virtual vehicle speed factor (s_dot = k_s u_R); u, v: body-frame velocity per unit
+    u_R (Eq. 3); omega: rotational speed per unit u_R (rad/m); q1..q3: wheel speeds per
+    unit u_R (Eq. 4).
+    """
+
+    k_s: object
+    u: object
+    v: object
+    omega: object
+    q1: object
+    q2: object
+    q3: object
+
+
+def control_law(x_e, y_e, theta_e, theta, frame: PathFrame, gains: ControlGains,
+                robot: RobotParams, xp=NUMPY) -> LawOutput:
+    """Eq. 9 per unit u_R: the commanded virtual-vehicle speed, body velocity and wheel speeds."""
+    sigma = xp.arcsin(gains.k2 * y_e / (xp.abs(y_e) + gains.eps))
+    k_s = gains.k1 * x_e + xp.cos(sigma)
+    omega = -gains.k3 * theta_e + frame.dtheta_d * k_s
+    heading = frame.phi - sigma - theta  # phi - theta, with phi = phi_d - sigma (Eq. 9)
+    u, v = xp.cos(heading), xp.sin(heading)
+    q1, q2, q3 = wheel_speeds(u, v, omega, robot)
+    return LawOutput(k_s, u, v, omega, q1, q2, q3)
+
+
+def max_feasible_speed(law: LawOutput, q_max: float, xp=NUMPY):
+    """Largest u_R >= 0 with every commanded |q_i| = u_R |g_i| <= q_max, in m/s.
+
+    Infinite where the law commands no wheel motion at all (impossible: the translational
+    part alone has unit norm, so max_i |g_i| >= the hexagon's inradius ratio > 0).
+    """
+    g = xp.maximum(xp.maximum(xp.abs(law.q1), xp.abs(law.q2)), xp.abs(law.q3))
+    return q_max / g
+
+
+def wheel_speed_array(law: LawOutput, u_R) -> np.ndarray:
+    """Commanded wheel speeds (..., 3) in m/s for forward velocity u_R (NumPy only)."""
+    return np.stack([law.q1 * u_R, law.q2 * u_R, law.q3 * u_R], axis=-1)

@@ -1,0 +1,148 @@
+"""The paper's performance indices (Table 1) and a recorder that collects them from an episode.
+
+Definitions (DESIGN.md, "Metrics"): samples k = 0..K at the sampling time (K = 1200 for
+60 s, the initial sample included).  Position error x_e^2 + y_e^2 (m^2), orientation error
+theta_e^2 (rad^2), velocity error (v - u_ref)^2 with v the robot's *applied* translational
+speed over each step (K samples).  MSE is the mean over samples, ISE the *sum* over samples
+(Table 1's ISE / MSE ratio is about 1200 in every column).  Travel distance is
+s(T) - s(0), the unwrapped arc length the virtual vehicle covered, in m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+__all__ = ["EpisodeMetrics", "EpisodeRecorder", "compute_metrics"]
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    mse_position: float
+    ise_position: float
+    mse_orientation: float
+    ise_orientation: float
+    mse_velocity: float
+    ise_velocity: float
+    travel_distance: float
+    max_wheel_speed: float  # largest applied |q_i|, m/s
+    max_wheel_speed_commanded: float  # largest commanded |q_i|, m/s
+    saturated_steps: int  # steps whose commanded wheel speeds exceeded q_max
+    episode_cost: float  # sum of the stage costs (minus the return)
+    steps: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def compute_metrics(
+    tracking_errors: np.ndarray,
+    speeds: np.ndarray,
+    s: np.ndarray,
+    u_ref: float,
+    wheels_applied: np.ndarray | None = None,
+    wheels_commanded: np.ndarray | None = None,
+    saturated: np.ndarray | None = None,
+    stage_costs: np.ndarray | None = None,
+) -> EpisodeMetrics:
+    """Table 1's indices from arrays.
+
+    Args:
+        tracking_errors: (K+1, 3) samples of (x_e, y_e, theta_e), the initial one included.
+        speeds: (K,) applied translational speed over each step, m/s.
+        s: (K+1,) unwrapped arc length of the virtual vehicle, m.
+        u_ref: desired forward velocity, m/s.
+        wheels_applied, wheels_commanded: (K, 3) wheel speeds per step, m/s.
+        saturated: (K,) whether the commanded wheel speeds exceeded q_max.
+        stage_costs: (K,) stage cost per step (minus the reward).
+    """
+    e = np.asarray(tracking_errors, dtype=float).reshape(-1, 3)
+    v = np.asarray(speeds, dtype=float).ravel()
+    s = np.asarray(s, dtype=float).ravel()
+    if len(s) != len(e):
+        raise ValueError(f"s has {len(s)} samples but tracking_errors has {len(e)}")
+    pos = e[:, 0] ** 2 + e[:, 1] ** 2
+    ori = e[:, 2] ** 2
+    vel = (v - u_ref) ** 2
+    empty = np.zeros((0, 3))
+
+    def peak(q):
+        q = empty if q is None else np.asarray(q, dtype=float)
+        return float(np.max(np.abs(q))) if q.size else 0.0
+
+    return EpisodeMetrics(
+        mse_position=float(pos.mean()),
+        ise_position=float(pos.sum()),
+        mse_orientation=float(ori.mean()),
+        ise_orientation=float(ori.sum()),
+        mse_velocity=float(vel.mean()) if vel.size else 0.0,
+        ise_velocity=float(vel.sum()),
+        travel_distance=float(s[-1] - s[0]),
+        max_wheel_speed=peak(wheels_applied),
+        max_wheel_speed_commanded=peak(wheels_commanded),
+        saturated_steps=int(np.sum(saturated)) if saturated is not None else 0,
+        episode_cost=float(np.sum(stage_costs)) if stage_costs is not None else 0.0,
+        steps=len(v),
+    )
+
+
+class EpisodeRecorder:
+    """Collects an episode from the env's ``info`` dicts and returns its metrics and trace.
+
+    Call :meth:`reset` with the reset ``info`` and :meth:`step` with each step's action,
+    reward and ``info``.
+    """
+
+    def __init__(self, u_ref: float) -> None:
+        self.u_ref = float(u_ref)
+        self.reset_called = False
+
+    def reset(self, info: dict) -> None:
+        self.reset_called = True
+        self.t = [0.0]
+        self.errors = [np.asarray(info["tracking_errors"], dtype=float)]
+        self.s = [float(info["s"])]
+        self.pose = [np.asarray(info["pose"], dtype=float)]
+        self.actions, self.speeds, self.rewards, self.saturated = [], [], [], []
+        self.wheels_commanded, self.wheels_applied, self.body = [], [], []
+        self.virtual_speed = []
+
+    def step(self, action: float, reward: float, info: dict, dt: float) -> None:
+        if not self.reset_called:
+            raise RuntimeError("EpisodeRecorder.step called before reset")
+        self.t.append(self.t[-1] + dt)
+        self.errors.append(np.asarray(info["tracking_errors"], dtype=float))
+        self.s.append(float(info["s"]))
+        self.pose.append(np.asarray(info["pose"], dtype=float))
+        self.actions.append(float(action))
+        self.speeds.append(float(info["speed"]))
+        self.rewards.append(float(reward))
+        self.saturated.append(bool(info["saturated"]))
+        self.wheels_commanded.append(np.asarray(info["wheel_speeds_commanded"], dtype=float))
+        self.wheels_applied.append(np.asarray(info["wheel_speeds_applied"], dtype=float))
+        self.body.append(np.asarray(info["body_velocity"], dtype=float))
+        self.virtual_speed.append(float(info["virtual_vehicle_speed"]))
+
+    def metrics(self) -> EpisodeMetrics:
+        return compute_metrics(
+            np.array(self.errors), np.array(self.speeds), np.array(self.s), self.u_ref,
+            np.array(self.wheels_applied).reshape(-1, 3),
+            np.array(self.wheels_commanded).reshape(-1, 3),
+            np.array(self.saturated), -np.array(self.rewards),
+        )
+
+    def trace(self) -> dict[str, np.ndarray]:
+        """Arrays for plotting: time, pose, errors, wheel speeds, body velocities, actions."""
+        return {
+            "t": np.array(self.t),
+            "pose": np.array(self.pose),
+            "errors": np.array(self.errors),
+            "s": np.array(self.s),
+            "action": np.array(self.actions),
+            "speed": np.array(self.speeds),
+            "wheels_commanded": np.array(self.wheels_commanded).reshape(-1, 3),
+            "wheels_applied": np.array(self.wheels_applied).reshape(-1, 3),
+            "body_velocity": np.array(self.body).reshape(-1, 3),
+            "virtual_vehicle_speed": np.array(self.virtual_speed),
+        }

@@ -1,0 +1,105 @@
+"""Wheel-speed saturation strategies (paper Section 4.2-4.4).
+
+Each strategy maps commanded wheel speeds q (..., 3) in m/s to applied ones.  The robot
+moves with the applied speeds; the virtual vehicle keeps the commanded u_R (DESIGN.md,
+"Commanded versus applied"), which is why clamping and scaling degrade tracking.
+
+Task prioritizing (TP) rule, for a share p in [0, 1] of the capacity q_max
+---------------------------------------------------------------------------
+Split q = q_t + q_r into its translational part q_t = J_t (u, v) and its rotational part
+q_r = L_w omega (1, 1, 1) (Eq. 5).  If max|q_i| <= q_max nothing changes.  Otherwise:
+
+1. Translation first, up to its guaranteed share: alpha0 = min(1, p q_max / max|q_t|).
+2. Rotation gets what is left: beta = the largest beta in [0, 1] with
+   |alpha0 q_t,i + beta q_r| <= q_max for every wheel.  beta = 0 is feasible because
+   |alpha0 q_t,i| <= p q_max <= q_max, and each wheel's condition is an interval in beta,
+   so beta = clip(min_i (q_max - sign(q_r) alpha0 q_t,i) / |q_r|, 0, 1).
+3. Left-over capacity goes back to translation: alpha = the largest alpha in [alpha0, 1]
+   with |alpha q_t,i + beta q_r| <= q_max for every wheel, which alpha0 satisfies (step 2),
+   so alpha = min(1, min_{i: q_t,i != 0} (q_max - sign(q_t,i) beta q_r) / |q_t,i|).
+
+Applied: alpha q_t + beta q_r.  Every step keeps all wheels within [-q_max, q_max], so the
+result never exceeds the limit; the direction of translation and the sign of rotation are
+kept (alpha, beta >= 0).  p = 0 gives rotation priority, p = 1 full translation priority.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+
+import numpy as np
+
+from omr_gym.robot import RobotParams, wheels_to_body_matrix
+
+__all__ = ["Saturation", "clip", "none", "priority", "saturate", "scale"]
+
+
+class Saturation(str, Enum):
+    """Named strategies; the value is the string accepted by the env."""
+
+    NONE = "none"  # NC: no limit (reference only, violates q_max)
+    CLIP = "clip"  # VC, Eq. 13: per-wheel clamp, what a motor driver does
+    SCALE = "scale"  # VS, Algorithm 1: uniform scaling of all three wheels
+    PRIORITY = "priority"  # TP, Section 4.4: translation keeps a minimum share
+
+    @classmethod
+    def parse(cls, value) -> Saturation:
+        try:
+            return cls(value.value if isinstance(value, Saturation) else value)
+        except ValueError:
+            valid = ", ".join(repr(s.value) for s in cls)
+            raise ValueError(f"unknown saturation {value!r}; valid choices: {valid}") from None
+
+
+def none(q: np.ndarray, q_max: float) -> np.ndarray:
+    """NC: applied = commanded."""
+    return q
+
+
+def clip(q: np.ndarray, q_max: float) -> np.ndarray:
+    """VC (Eq. 13): clamp each wheel to [-q_max, q_max]."""
+    return np.clip(q, -q_max, q_max)
+
+
+def scale(q: np.ndarray, q_max: float) -> np.ndarray:
+    """VS (Algorithm 1): scale all wheels by q_max / max|q_i| when that exceeds q_max."""
+    peak = np.max(np.abs(q), axis=-1, keepdims=True)
+    return q * np.minimum(1.0, q_max / np.maximum(peak, np.finfo(float).tiny))
+
+
+def priority(q: np.ndarray, q_max: float, robot: RobotParams, share: float) -> np.ndarray:
+    """TP (Section 4.4) with minimum translational share ``share``: see the module docstring."""
+    q = np.asarray(q, dtype=float)
+    omega = q @ wheels_to_body_matrix(robot)[2]
+    q_r = robot.wheel_distance * omega  # (...,), the same on every wheel
+    q_t = q - q_r[..., None]
+    tiny = np.finfo(float).tiny
+    a_t = np.max(np.abs(q_t), axis=-1)
+    alpha0 = np.minimum(1.0, share * q_max / np.maximum(a_t, tiny))
+    base = alpha0[..., None] * q_t
+    beta_bounds = (q_max - np.sign(q_r)[..., None] * base) / np.maximum(np.abs(q_r), tiny)[..., None]
+    beta = np.clip(np.min(beta_bounds, axis=-1), 0.0, 1.0)
+    rot = (beta * q_r)[..., None]
+    abs_qt = np.abs(q_t)
+    alpha_bounds = np.where(
+        abs_qt > 0.0, (q_max - np.sign(q_t) * rot) / np.maximum(abs_qt, tiny), np.inf
+    )
+    alpha = np.clip(np.min(alpha_bounds, axis=-1), alpha0, 1.0)
+    applied = alpha[..., None] * q_t + rot
+    within = np.max(np.abs(q), axis=-1, keepdims=True) <= q_max
+    return np.where(within, q, applied)
+
+
+def saturate(q: np.ndarray, strategy: Saturation | str, robot: RobotParams, share: float = 0.5):
+    """Applied wheel speeds for commanded ``q`` (..., 3) under ``strategy``."""
+    strategy = Saturation.parse(strategy)
+    if strategy is Saturation.NONE:
+        return q
+    if strategy is Saturation.CLIP:
+        return clip(q, robot.q_max)
+    if strategy is Saturation.SCALE:
+        return scale(q, robot.q_max)
+    if not (math.isfinite(share) and 0.0 <= share <= 1.0):
+        raise ValueError(f"priority_share must lie in [0, 1], got {share!r}")
+    return priority(q, robot.q_max, robot, share)
