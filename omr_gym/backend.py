@@ -1,18 +1,19 @@
 """Array namespaces shared by the simulator (NumPy) and the MPC model (CasADi).
 
 The maths in :mod:`omr_gym.robot`, :mod:`omr_gym.control_law` and :mod:`omr_gym.dynamics`
-is written once against the small set of operations below and evaluated either on NumPy
-arrays (the env, the batched env, the metrics) or on CasADi symbols (the MPC's prediction
-model).  That is what keeps the prediction and the simulation from drifting apart.
+is written once against the small set of operations below and evaluated on Python floats
+(the single env), NumPy arrays (the batched env, the metrics) or CasADi symbols (the MPC's
+prediction model).  That is what keeps the prediction and the simulation from drifting apart.
 """
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import numpy as np
 
-__all__ = ["NUMPY", "casadi_ops", "wrap_angle"]
+__all__ = ["MATH", "NUMPY", "casadi_ops", "wrap_angle"]
 
 NUMPY = SimpleNamespace(
     name="numpy",
@@ -27,6 +28,22 @@ NUMPY = SimpleNamespace(
     where=np.where,
     maximum=np.maximum,
     minimum=np.minimum,
+)
+
+#: Python floats: the single env's fast path (a NumPy ufunc on a 0-d array costs ~1 us).
+MATH = SimpleNamespace(
+    name="math",
+    sin=math.sin,
+    cos=math.cos,
+    arcsin=math.asin,
+    arctan2=math.atan2,
+    sqrt=math.sqrt,
+    abs=abs,
+    floor=math.floor,
+    ceil=math.ceil,
+    where=lambda cond, a, b: a if cond else b,
+    maximum=max,
+    minimum=min,
 )
 
 _CASADI = None

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from omr_gym.backend import MATH
 from omr_gym.control_law import ControlGains, max_feasible_speed
 from omr_gym.dynamics import Integrator, advance, evaluate_law
 from omr_gym.paths import Path, make_path, random_closed_curve
@@ -147,40 +148,14 @@ class OMRPathFollowEnv(gym.Env):
         observation: str = "errors",
         render_mode: str | None = None,
     ) -> None:
-        robot = _as_dataclass(RobotParams, robot, "robot")
-        if q_max is not None:
-            robot = replace(robot, q_max=_positive("q_max", q_max))
-        gains = _as_dataclass(ControlGains, gains, "gains")
-        Q = tuple(float(q) for q in np.asarray(Q, dtype=float).ravel())
-        if len(Q) != 3 or not all(math.isfinite(q) and q >= 0 for q in Q):
-            raise ValueError(f"Q must be three non-negative weights (diagonal), got {Q!r}")
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"unknown observation {observation!r}; valid choices: {OBSERVATIONS}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"unknown render_mode {render_mode!r}; valid choices: {self.metadata['render_modes']}"
             )
-        u_max = _positive("u_max", u_max)
-        u_ref = _positive("u_ref", u_ref)
-        if u_ref > u_max:
-            raise ValueError(f"u_ref ({u_ref}) must not exceed u_max ({u_max})")
-        share = float(priority_share)
-        if not (math.isfinite(share) and 0.0 <= share <= 1.0):
-            raise ValueError(f"priority_share must lie in [0, 1], got {priority_share!r}")
-        self.config = EnvConfig(
-            robot=robot,
-            gains=gains,
-            u_ref=u_ref,
-            u_max=u_max,
-            dt=_positive("dt", dt),
-            integrator=Integrator.parse(integrator),
-            saturation=Saturation.parse(saturation),
-            priority_share=share,
-            Q=Q,
-            R=_non_negative("R", R),
-            wheel_penalty=_non_negative("wheel_penalty", wheel_penalty),
-            max_distance=_positive("max_distance", max_distance),
-            observation=observation,
+        self.config = make_config(
+            saturation=saturation, priority_share=priority_share, robot=robot, q_max=q_max,
+            gains=gains, u_ref=u_ref, u_max=u_max, dt=dt, integrator=integrator, Q=Q, R=R,
+            wheel_penalty=wheel_penalty, max_distance=max_distance, observation=observation,
         )
         self._theta_d = "tangent" if theta_d == "tangent" else theta_d
         self._random_path = isinstance(path, str) and path == "random"
@@ -188,14 +163,8 @@ class OMRPathFollowEnv(gym.Env):
         self.render_mode = render_mode
         self._renderer = None
 
-        d = 2.0 * self.config.max_distance
-        low = [-d, -d, -math.pi]
-        high = [d, d, math.pi]
-        if observation == "extended":
-            low += [-1.0, -1.0] + [-KAPPA_BOUND] * 4 + [0.0]
-            high += [1.0, 1.0] + [KAPPA_BOUND] * 4 + [5.0]
-        self.observation_space = spaces.Box(np.array(low, np.float32), np.array(high, np.float32))
-        self.action_space = spaces.Box(np.float32(0.0), np.float32(u_max), shape=(1,), dtype=np.float32)
+        self.observation_space = observation_space(self.config)
+        self.action_space = action_space(self.config)
         self._state = None  # (x, y, theta, s) in float64
 
     # ------------------------------------------------------------------ helpers
@@ -216,27 +185,29 @@ class OMRPathFollowEnv(gym.Env):
     def _evaluate(self) -> None:
         cfg = self.config
         x, y, theta, s = self._state
-        self._ev = evaluate_law(x, y, theta, s, self.path, cfg.robot, cfg.gains)
-        self._u_feasible = float(max_feasible_speed(self._ev.law, cfg.robot.q_max))
+        self._ev = evaluate_law(x, y, theta, s, self.path, cfg.robot, cfg.gains, MATH)
+        self._u_feasible = max_feasible_speed(self._ev.law, cfg.robot.q_max, MATH)
 
     def _observation(self) -> np.ndarray:
         ev = self._ev
         obs = [ev.x_e, ev.y_e, ev.theta_e]
         if self.config.observation == "extended":
             s = self._state[3]
-            rel = float(ev.frame.phi) - self._state[2]
+            rel = ev.frame.phi - self._state[2]
             ahead = self.path.frame(np.array([s + d for d in LOOKAHEAD]))
-            obs += [math.cos(rel), math.sin(rel), float(ev.frame.kappa), *ahead.kappa,
-                    float(ev.frame.dtheta_d), self._u_feasible / self.config.u_ref]
-        obs = np.asarray(obs, dtype=np.float32)
-        return np.clip(obs, self.observation_space.low, self.observation_space.high)
+            obs += [math.cos(rel), math.sin(rel), ev.frame.kappa, *ahead.kappa.tolist(),
+                    ev.frame.dtheta_d, self._u_feasible / self.config.u_ref]
+        # Clipping keeps even a terminal observation inside the (finite) space.
+        return np.array([min(max(o, lo), hi) for o, lo, hi in zip(obs, self._obs_low, self._obs_high)],
+                        dtype=np.float32)
 
     def _state_info(self) -> dict[str, Any]:
         x, y, theta, s = self._state
+        ev = self._ev
         return {
-            "s": float(s),
+            "s": s,
             "pose": np.array([x, y, theta]),
-            "tracking_errors": np.array([self._ev.x_e, self._ev.y_e, self._ev.theta_e], dtype=float),
+            "tracking_errors": np.array([ev.x_e, ev.y_e, ev.theta_e]),
             "max_feasible_speed": self._u_feasible,
         }
 
@@ -257,7 +228,7 @@ class OMRPathFollowEnv(gym.Env):
         if scenario in SCENARIOS:
             sc = SCENARIOS[scenario]
             s0 = sc.s0
-            theta_d0 = float(self.path.frame(np.array(s0)).theta_d)
+            theta_d0 = self.path.frame(s0, MATH).theta_d
             pose = (sc.x, sc.y, sc.initial_theta(theta_d0))
         else:
             L = self.path.length
@@ -290,34 +261,41 @@ class OMRPathFollowEnv(gym.Env):
         cfg = self.config
         ev = self._ev
         x, y, theta, s = self._state
+        peak = max(abs(ev.law.q1), abs(ev.law.q2), abs(ev.law.q3)) * u_R
+        saturated = peak > cfg.robot.q_max * (1.0 + 1e-9)
+        # Every strategy leaves feasible wheel speeds unchanged (tested), so the saturation
+        # function is only called when a wheel is over the limit.
         nx, ny, nth, ns, q_cmd, q_app, body = advance(
-            x, y, theta, s, u_R, ev.law, cfg.robot, cfg.dt, cfg.integrator, self._saturate)
-        q_cmd = np.array([float(q) for q in q_cmd])
-        q_app = np.array([float(q) for q in np.broadcast_arrays(*q_app)])
+            x, y, theta, s, u_R, ev.law, cfg.robot, cfg.dt, cfg.integrator,
+            self._saturate if saturated else None, MATH)
+        q_cmd = np.array(q_cmd)
+        q_app = np.array([float(q) for q in q_app])
         qw = cfg.Q
         cost_tracking = qw[0] * ev.x_e**2 + qw[1] * ev.y_e**2 + qw[2] * ev.theta_e**2
         cost_speed = cfg.R * (u_R - cfg.u_ref) ** 2
-        excess = np.maximum(np.abs(q_cmd) - cfg.robot.q_max, 0.0)
-        cost_wheel = cfg.wheel_penalty * float(excess @ excess)
-        saturated = bool(np.max(np.abs(q_cmd)) > cfg.robot.q_max * (1.0 + 1e-9))
+        cost_wheel = 0.0
+        if cfg.wheel_penalty and saturated:
+            excess = np.maximum(np.abs(q_cmd) - cfg.robot.q_max, 0.0)
+            cost_wheel = cfg.wheel_penalty * float(excess @ excess)
 
         self._state = (float(nx), float(ny), float(nth), float(ns))
         self._evaluate()
         info = self._state_info()
+        u, v, omega = (float(b) for b in body)
         info.update(
             wheel_speeds_commanded=q_cmd,
             wheel_speeds_applied=q_app,
-            body_velocity=np.array([float(b) for b in body]),
+            body_velocity=np.array([u, v, omega]),
             saturated=saturated,
-            speed=math.hypot(float(body[0]), float(body[1])),
-            virtual_vehicle_speed=float(ev.law.k_s) * u_R,
+            speed=math.hypot(u, v),
+            virtual_vehicle_speed=ev.law.k_s * u_R,
             action=u_R,
-            cost_tracking=float(cost_tracking),
-            cost_speed=float(cost_speed),
+            cost_tracking=cost_tracking,
+            cost_speed=cost_speed,
             cost_wheel=cost_wheel,
         )
-        reward = -(info["cost_tracking"] + cost_speed + cost_wheel)
-        distance = math.hypot(float(self._ev.x_e), float(self._ev.y_e))
+        reward = -(cost_tracking + cost_speed + cost_wheel)
+        distance = math.hypot(self._ev.x_e, self._ev.y_e)
         off_path = not distance <= cfg.max_distance
         at_end = (not self.path.closed) and self._state[3] >= self.path.length
         info["off_path"], info["path_end"] = off_path, at_end
@@ -330,10 +308,17 @@ class OMRPathFollowEnv(gym.Env):
         return saturate(q, cfg.saturation, cfg.robot, cfg.priority_share)
 
     def _check_action(self, action) -> float:
-        a = np.asarray(action, dtype=float) if not isinstance(action, (float, int)) else np.float64(action)
-        if a.size != 1 or a.ndim > 1:
-            raise ValueError(f"action must be a single forward velocity u_R (shape (1,) or scalar), got shape {a.shape}")
-        value = float(a.reshape(()))
+        if isinstance(action, np.ndarray) and action.shape == (1,):
+            value = float(action[0])
+        else:
+            try:
+                a = np.asarray(action, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"action must be a number (u_R in m/s), got {action!r}") from None
+            if a.shape not in ((), (1,)):
+                raise ValueError(
+                    f"action must be a single forward velocity u_R (shape (1,) or scalar), got shape {a.shape}")
+            value = float(a.reshape(()))
         if not math.isfinite(value):
             raise ValueError(f"action must be finite, got {value!r}")
         return min(max(value, 0.0), self.config.u_max)

@@ -167,7 +167,8 @@ def _invert_arc_length(speed, edges, cumulative, s_targets, iterations: int = 6)
 class _FourierMap:
     """t(s) = (T / L) s + sum_k a_k cos(2 pi k s / L) + b_k sin(2 pi k s / L) on a closed curve."""
 
-    def __init__(self, speed, period: float, panels: int = 4096, samples: int = 2048, tol=1e-14):
+    def __init__(self, speed, period: float, panels: int = 4096, samples: int = 2048, tol=1e-13,
+                 table_size: int = 16384):
         edges = np.linspace(0.0, period, panels + 1)
         cumulative = _cumulative_arc_length(speed, edges)
         self.length = float(cumulative[-1])
@@ -179,25 +180,65 @@ class _FourierMap:
         a = 2.0 * spectrum.real
         b = -2.0 * spectrum.imag
         a[0] *= 0.5
-        keep = np.nonzero(np.hypot(a[1:], b[1:]) > tol * period)[0]
-        k_max = int(keep[-1]) + 1 if keep.size else 0
+        # Symmetric curves (the eight) have whole families of vanishing harmonics: keep only
+        # the ones that matter, so that an evaluation costs as few terms as possible.
+        keep = np.nonzero(np.hypot(a[1:], b[1:]) > tol * period)[0] + 1
         self.a0 = float(a[0])
-        self.k = np.arange(1, k_max + 1, dtype=float)
-        self.a = a[1 : k_max + 1].copy()
-        self.b = b[1 : k_max + 1].copy()
+        self.k = keep.astype(float)
+        self.a = a[keep].copy()
+        self.b = b[keep].copy()
+        self._c = self.a - 1j * self.b  # t = Re(sum c_k exp(i k w s)) for NumPy evaluation
+        self._build_table(table_size)
 
-    def __call__(self, s, xp=NUMPY):
+    def series(self, s, xp=NUMPY):
+        """t(s) from the Fourier series itself (CasADi symbols or NumPy arrays)."""
         w = 2.0 * math.pi / self.length
         t = self.period / self.length * s + self.a0
         if self.k.size == 0:
             return t
-        if xp is NUMPY:
-            arg = np.multiply.outer(np.asarray(s, dtype=float) * w, self.k)
-            return t + np.cos(arg) @ self.a + np.sin(arg) @ self.b
-        import casadi as ca
+        if xp.name == "casadi":
+            import casadi as ca
 
-        arg = (w * s) * ca.DM(self.k)
-        return t + ca.dot(ca.DM(self.a), xp.cos(arg)) + ca.dot(ca.DM(self.b), xp.sin(arg))
+            arg = (w * s) * ca.DM(self.k)
+            return t + ca.dot(ca.DM(self.a), xp.cos(arg)) + ca.dot(ca.DM(self.b), xp.sin(arg))
+        arg = np.multiply.outer(np.asarray(s, dtype=float) * (1j * w), self.k)
+        return t + (np.exp(arg) @ self._c).real
+
+    def _build_table(self, size: int) -> None:
+        # Nodes of a cubic Hermite table with the series' exact values and slopes; between
+        # nodes the table matches the series to ~1e-13 rad (tests/test_paths.py measures it)
+        # at a fraction of the cost of summing every harmonic for one float.
+        self._h = self.length / size
+        s = np.arange(size + 1) * self._h
+        w = 2.0 * math.pi / self.length
+        arg = np.multiply.outer(s * (1j * w), self.k)
+        value = self.series(s)
+        slope = self.period / self.length + (np.exp(arg) @ (1j * w * self.k * self._c)).real
+        self._table_value, self._table_slope = value, slope * self._h
+        self._value_list, self._slope_list = value.tolist(), (slope * self._h).tolist()
+        self._size = size
+
+    def __call__(self, s, xp=NUMPY):
+        """t(s) at wrapped arc length s in [0, L]: the series on CasADi symbols, the Hermite
+        table on floats and NumPy arrays."""
+        if xp.name == "casadi":
+            return self.series(s, xp)
+        if xp.name == "math":
+            u = s / self._h
+            i = min(int(u), self._size - 1)
+            tau = u - i
+            v0, v1 = self._value_list[i], self._value_list[i + 1]
+            m0, m1 = self._slope_list[i], self._slope_list[i + 1]
+        else:
+            u = np.asarray(s, dtype=float) / self._h
+            i = np.minimum(u.astype(np.int64), self._size - 1)
+            tau = u - i
+            v0, v1 = self._table_value[i], self._table_value[i + 1]
+            m0, m1 = self._table_slope[i], self._table_slope[i + 1]
+        tau2 = tau * tau
+        tau3 = tau2 * tau
+        return (v0 * (2.0 * tau3 - 3.0 * tau2 + 1.0) + m0 * (tau3 - 2.0 * tau2 + tau)
+                + v1 * (3.0 * tau2 - 2.0 * tau3) + m1 * (tau3 - tau2))
 
 
 # --------------------------------------------------------------------------------------
@@ -521,15 +562,17 @@ class WaypointPath(Path):
         return self._casadi
 
     def parameter(self, s, xp=NUMPY):
-        if xp is NUMPY:
-            return self._t0 + self._t_of_s(s)
-        return self._t0 + self._casadi_splines()[0](s)
+        if xp.name == "casadi":
+            return self._t0 + self._casadi_splines()[0](s)
+        t = self._t0 + self._t_of_s(s)
+        return float(t) if xp.name == "math" else t
 
     def curve(self, t, xp=NUMPY):
-        if xp is NUMPY:
+        if xp.name != "casadi":
             t = np.clip(t, self._t0, self._t1)
             xy, d, dd = self._xy(t), self._dxy(t), self._ddxy(t)
-            return xy[..., 0], xy[..., 1], d[..., 0], d[..., 1], dd[..., 0], dd[..., 1]
+            out = (xy[..., 0], xy[..., 1], d[..., 0], d[..., 1], dd[..., 0], dd[..., 1])
+            return tuple(float(v) for v in out) if xp.name == "math" else out
         _, xy, d, dd = self._casadi_splines()
         a, b, c = xy(t), d(t), dd(t)
         return a[0], a[1], b[0], b[1], c[0], c[1]
