@@ -17,7 +17,6 @@ otherwise behaves like ``rgb_array`` (one warning, no crash).
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import warnings
@@ -187,7 +186,7 @@ class Renderer:
         self._trail.set_data(trail[:, 0], trail[:, 1])
         self._robot.set_pose(x, y, theta)
         self._virtual.set_data([float(frame.x)], [float(frame.y)])
-        self._text.set_text(f"s = {s:6.2f} m\ntheta = {math.degrees(theta) % 360.0:5.1f} deg")
+        self._text.set_text(f"s = {s:6.2f} m")
         self._canvas.draw()
         rgb = np.asarray(self._canvas.buffer_rgba())[..., :3].copy()
         if self.human:
