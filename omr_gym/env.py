@@ -10,9 +10,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from omr_gym.backend import MATH
+from omr_gym.backend import MATH, NUMPY
 from omr_gym.control_law import ControlGains, max_feasible_speed
-from omr_gym.dynamics import Integrator, advance, evaluate_law
+from omr_gym.dynamics import Integrator, LawEvaluation, advance, evaluate_law
 from omr_gym.paths import Path, make_path, random_closed_curve
 from omr_gym.robot import RobotParams
 from omr_gym.saturation import Saturation, saturate
@@ -165,22 +165,13 @@ class OMRPathFollowEnv(gym.Env):
 
         self.observation_space = observation_space(self.config)
         self.action_space = action_space(self.config)
+        self._obs_low = self.observation_space.low.tolist()
+        self._obs_high = self.observation_space.high.tolist()
         self._state = None  # (x, y, theta, s) in float64
 
     # ------------------------------------------------------------------ helpers
     def _make_path(self, spec, rng) -> Path:
-        if isinstance(spec, Path):
-            if self._theta_d is not None:
-                raise ValueError("give theta_d to the Path object itself when passing a Path")
-            return spec
-        orientation = self._theta_d
-        if orientation == "tangent":
-            from omr_gym.paths import TangentOrientation
-
-            orientation = TangentOrientation()
-        if isinstance(spec, str) and spec == "random":
-            return random_closed_curve(rng, orientation=orientation)
-        return make_path(spec, orientation=orientation)
+        return make_env_path(spec, self._theta_d, rng)
 
     def _evaluate(self) -> None:
         cfg = self.config
@@ -189,17 +180,8 @@ class OMRPathFollowEnv(gym.Env):
         self._u_feasible = max_feasible_speed(self._ev.law, cfg.robot.q_max, MATH)
 
     def _observation(self) -> np.ndarray:
-        ev = self._ev
-        obs = [ev.x_e, ev.y_e, ev.theta_e]
-        if self.config.observation == "extended":
-            s = self._state[3]
-            rel = ev.frame.phi - self._state[2]
-            ahead = self.path.frame(np.array([s + d for d in LOOKAHEAD]))
-            obs += [math.cos(rel), math.sin(rel), ev.frame.kappa, *ahead.kappa.tolist(),
-                    ev.frame.dtheta_d, self._u_feasible / self.config.u_ref]
-        # Clipping keeps even a terminal observation inside the (finite) space.
-        return np.array([min(max(o, lo), hi) for o, lo, hi in zip(obs, self._obs_low, self._obs_high)],
-                        dtype=np.float32)
+        return observe(self.config, self.path, self._ev, self._state[2], self._state[3],
+                       self._u_feasible, self._obs_low, self._obs_high, MATH)
 
     def _state_info(self) -> dict[str, Any]:
         x, y, theta, s = self._state
@@ -214,39 +196,11 @@ class OMRPathFollowEnv(gym.Env):
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = {} if options is None else dict(options)
-        unknown = set(options) - set(RESET_OPTIONS)
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; valid keys: {RESET_OPTIONS}")
+        options = check_reset_options(options)
         if self._random_path:
             self.path = self._make_path("random", rng=self.np_random)
-        scenario = options.get("scenario")
-        if scenario is not None and scenario not in SCENARIOS and scenario != "random":
-            raise ValueError(
-                f"unknown scenario {scenario!r}; valid choices: {[*SCENARIOS, 'random']}"
-            )
-        if scenario in SCENARIOS:
-            sc = SCENARIOS[scenario]
-            s0 = sc.s0
-            theta_d0 = self.path.frame(s0, MATH).theta_d
-            pose = (sc.x, sc.y, sc.initial_theta(theta_d0))
-        else:
-            L = self.path.length
-            s0 = float(self.np_random.uniform(0.0, L if self.path.closed else 0.3 * L))
-            f = self.path.frame(np.array(s0))
-            ex, ey, et = (self.np_random.uniform(-w, w) for w in RANDOM_START.values())
-            c, sn = math.cos(float(f.phi)), math.sin(float(f.phi))
-            pose = (float(f.x) + c * ex - sn * ey, float(f.y) + sn * ex + c * ey,
-                    float(f.theta_d) + et)
-        if "s" in options:
-            s0 = _finite_scalar("s", options["s"])
-        if "pose" in options:
-            p = np.asarray(options["pose"], dtype=float)
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
-                raise ValueError(f"options['pose'] must be three finite numbers (x, y, theta), got {options['pose']!r}")
-            pose = tuple(float(v) for v in p)
-        self._state = (float(pose[0]), float(pose[1]), float(pose[2]), float(s0))
-        self._s_start = float(s0)
+        self._state = initial_state(self.path, self.np_random, options)
+        self._s_start = self._state[3]
         self._evaluate()
         info = self._state_info()
         info["path"] = self.path
@@ -261,8 +215,7 @@ class OMRPathFollowEnv(gym.Env):
         cfg = self.config
         ev = self._ev
         x, y, theta, s = self._state
-        peak = max(abs(ev.law.q1), abs(ev.law.q2), abs(ev.law.q3)) * u_R
-        saturated = peak > cfg.robot.q_max * (1.0 + 1e-9)
+        cost_tracking, cost_speed, cost_wheel, saturated = stage_cost(cfg, ev, u_R, MATH)
         # Every strategy leaves feasible wheel speeds unchanged (tested), so the saturation
         # function is only called when a wheel is over the limit.
         nx, ny, nth, ns, q_cmd, q_app, body = advance(
@@ -270,13 +223,6 @@ class OMRPathFollowEnv(gym.Env):
             self._saturate if saturated else None, MATH)
         q_cmd = np.array(q_cmd)
         q_app = np.array([float(q) for q in q_app])
-        qw = cfg.Q
-        cost_tracking = qw[0] * ev.x_e**2 + qw[1] * ev.y_e**2 + qw[2] * ev.theta_e**2
-        cost_speed = cfg.R * (u_R - cfg.u_ref) ** 2
-        cost_wheel = 0.0
-        if cfg.wheel_penalty and saturated:
-            excess = np.maximum(np.abs(q_cmd) - cfg.robot.q_max, 0.0)
-            cost_wheel = cfg.wheel_penalty * float(excess @ excess)
 
         self._state = (float(nx), float(ny), float(nth), float(ns))
         self._evaluate()
@@ -295,9 +241,7 @@ class OMRPathFollowEnv(gym.Env):
             cost_wheel=cost_wheel,
         )
         reward = -(cost_tracking + cost_speed + cost_wheel)
-        distance = math.hypot(self._ev.x_e, self._ev.y_e)
-        off_path = not distance <= cfg.max_distance
-        at_end = (not self.path.closed) and self._state[3] >= self.path.length
+        off_path, at_end = episode_end(cfg, self.path, self._ev, self._state[3], MATH)
         info["off_path"], info["path_end"] = off_path, at_end
         if self.render_mode == "human":
             self.render()
@@ -344,6 +288,184 @@ class OMRPathFollowEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+# ---------------------------------------------------------------------------------------
+# Pieces shared with the batched env (omr_gym.vector_env), written once and element-wise:
+# the single env calls them on Python floats (xp=MATH), the batched env on NumPy arrays
+# (xp=NUMPY), so both compute the same start, observation, cost and episode end.
+# ---------------------------------------------------------------------------------------
+
+
+def make_config(
+    saturation: str | Saturation = "clip",
+    priority_share: float = 0.5,
+    robot: RobotParams | dict | None = None,
+    q_max: float | None = None,
+    gains: ControlGains | dict | None = None,
+    u_ref: float = 0.2,
+    u_max: float = 0.4,
+    dt: float = 0.05,
+    integrator: str | Integrator = "euler",
+    Q: tuple[float, float, float] = (0.1, 1.0, 0.1),
+    R: float = 0.01,
+    wheel_penalty: float = 0.0,
+    max_distance: float = 1.5,
+    observation: str = "errors",
+) -> EnvConfig:
+    """The validated :class:`EnvConfig` for the env's keyword arguments (see its docstring)."""
+    robot = _as_dataclass(RobotParams, robot, "robot")
+    if q_max is not None:
+        robot = replace(robot, q_max=_positive("q_max", q_max))
+    gains = _as_dataclass(ControlGains, gains, "gains")
+    Q = tuple(float(q) for q in np.asarray(Q, dtype=float).ravel())
+    if len(Q) != 3 or not all(math.isfinite(q) and q >= 0 for q in Q):
+        raise ValueError(f"Q must be three non-negative weights (diagonal), got {Q!r}")
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"unknown observation {observation!r}; valid choices: {OBSERVATIONS}")
+    u_max = _positive("u_max", u_max)
+    u_ref = _positive("u_ref", u_ref)
+    if u_ref > u_max:
+        raise ValueError(f"u_ref ({u_ref}) must not exceed u_max ({u_max})")
+    share = float(priority_share)
+    if not (math.isfinite(share) and 0.0 <= share <= 1.0):
+        raise ValueError(f"priority_share must lie in [0, 1], got {priority_share!r}")
+    return EnvConfig(
+        robot=robot,
+        gains=gains,
+        u_ref=u_ref,
+        u_max=u_max,
+        dt=_positive("dt", dt),
+        integrator=Integrator.parse(integrator),
+        saturation=Saturation.parse(saturation),
+        priority_share=share,
+        Q=Q,
+        R=_non_negative("R", R),
+        wheel_penalty=_non_negative("wheel_penalty", wheel_penalty),
+        max_distance=_positive("max_distance", max_distance),
+        observation=observation,
+    )
+
+
+def observation_space(config: EnvConfig) -> spaces.Box:
+    """The float32 observation Box of one env (the env docstring's table)."""
+    d = 2.0 * config.max_distance
+    low = [-d, -d, -math.pi]
+    high = [d, d, math.pi]
+    if config.observation == "extended":
+        low += [-1.0, -1.0] + [-KAPPA_BOUND] * 4 + [0.0]
+        high += [1.0, 1.0] + [KAPPA_BOUND] * 4 + [5.0]
+    return spaces.Box(np.array(low, np.float32), np.array(high, np.float32))
+
+
+def action_space(config: EnvConfig) -> spaces.Box:
+    """The forward velocity u_R in [0, u_max] m/s."""
+    return spaces.Box(np.float32(0.0), np.float32(config.u_max), shape=(1,), dtype=np.float32)
+
+
+def make_env_path(spec, theta_d, rng) -> Path:
+    """The path for the env arguments ``path=spec`` and ``theta_d``; ``"random"`` draws a
+    curve from ``rng`` (a Generator or a seed)."""
+    if isinstance(spec, Path):
+        if theta_d is not None:
+            raise ValueError("give theta_d to the Path object itself when passing a Path")
+        return spec
+    orientation = theta_d
+    if orientation == "tangent":
+        from omr_gym.paths import TangentOrientation
+
+        orientation = TangentOrientation()
+    if isinstance(spec, str) and spec == "random":
+        return random_closed_curve(rng, orientation=orientation)
+    return make_path(spec, orientation=orientation)
+
+
+def check_reset_options(options: dict | None) -> dict:
+    """A copy of the reset options; unknown keys raise ``ValueError``."""
+    options = {} if options is None else dict(options)
+    unknown = set(options) - set(RESET_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown reset options {sorted(unknown)}; valid keys: {RESET_OPTIONS}")
+    return options
+
+
+def initial_state(path: Path, rng: np.random.Generator, options: dict) -> tuple[float, float, float, float]:
+    """The start (x, y, theta, s0) in m, m, rad, m for checked reset ``options``.
+
+    A named scenario fixes it; otherwise s0 and the error are drawn from ``rng`` (the env
+    docstring, "Starting State"); ``"pose"`` and ``"s"`` override either.
+    """
+    scenario = options.get("scenario")
+    if scenario is not None and scenario not in SCENARIOS and scenario != "random":
+        raise ValueError(
+            f"unknown scenario {scenario!r}; valid choices: {[*SCENARIOS, 'random']}"
+        )
+    if scenario in SCENARIOS:
+        sc = SCENARIOS[scenario]
+        s0 = sc.s0
+        theta_d0 = path.frame(s0, MATH).theta_d
+        pose = (sc.x, sc.y, sc.initial_theta(theta_d0))
+    else:
+        L = path.length
+        s0 = float(rng.uniform(0.0, L if path.closed else 0.3 * L))
+        f = path.frame(np.array(s0))
+        ex, ey, et = (rng.uniform(-w, w) for w in RANDOM_START.values())
+        c, sn = math.cos(float(f.phi)), math.sin(float(f.phi))
+        pose = (float(f.x) + c * ex - sn * ey, float(f.y) + sn * ex + c * ey,
+                float(f.theta_d) + et)
+    if "s" in options:
+        s0 = _finite_scalar("s", options["s"])
+    if "pose" in options:
+        p = np.asarray(options["pose"], dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"options['pose'] must be three finite numbers (x, y, theta), got {options['pose']!r}")
+        pose = tuple(float(v) for v in p)
+    return float(pose[0]), float(pose[1]), float(pose[2]), float(s0)
+
+
+def observe(config: EnvConfig, path: Path, ev: LawEvaluation, theta, s, u_feasible,
+            low, high, xp=NUMPY) -> np.ndarray:
+    """The float32 observation for the law evaluated at heading ``theta`` and arc length
+    ``s`` (``u_feasible`` the largest feasible u_R), clipped to [low, high] so that even a
+    terminal observation lies inside the (finite) space.
+
+    On floats (xp=MATH) it returns shape (n,); on arrays of shape (N,), shape (N, n).
+    """
+    obs = [ev.x_e, ev.y_e, ev.theta_e]
+    if config.observation == "extended":
+        rel = ev.frame.phi - theta
+        obs += [xp.cos(rel), xp.sin(rel), ev.frame.kappa,
+                *(path.frame(s + d, xp).kappa for d in LOOKAHEAD),
+                ev.frame.dtheta_d, u_feasible / config.u_ref]
+    if xp.name == "math":
+        return np.array([min(max(o, lo), hi) for o, lo, hi in zip(obs, low, high, strict=True)], dtype=np.float32)
+    return np.clip(np.stack(obs, axis=-1), low, high).astype(np.float32)
+
+
+def stage_cost(config: EnvConfig, ev: LawEvaluation, u_R, xp=NUMPY):
+    """(cost_tracking, cost_speed, cost_wheel, saturated) of a step with forward velocity
+    u_R (m/s) from the law evaluated at the sampling instant; the reward is minus the sum
+    of the three costs, ``saturated`` says whether a commanded |q_i| exceeds q_max."""
+    law, q_max = ev.law, config.robot.q_max
+    qw = config.Q
+    cost_tracking = qw[0] * ev.x_e**2 + qw[1] * ev.y_e**2 + qw[2] * ev.theta_e**2
+    cost_speed = config.R * (u_R - config.u_ref) ** 2
+    peak = xp.maximum(xp.maximum(xp.abs(law.q1), xp.abs(law.q2)), xp.abs(law.q3)) * u_R
+    saturated = peak > q_max * (1.0 + 1e-9)
+    if xp.name == "math" and not (config.wheel_penalty and saturated):
+        return cost_tracking, cost_speed, 0.0, saturated
+    e1, e2, e3 = (xp.maximum(xp.abs(q * u_R) - q_max, 0.0) for q in (law.q1, law.q2, law.q3))
+    cost_wheel = config.wheel_penalty * (e1 * e1 + e2 * e2 + e3 * e3)
+    return cost_tracking, cost_speed, cost_wheel, saturated
+
+
+def episode_end(config: EnvConfig, path: Path, ev: LawEvaluation, s, xp=NUMPY):
+    """(off_path, path_end) after a step: the robot is farther than ``max_distance`` from
+    its virtual vehicle (or its state is NaN), or s reached the end of an open path."""
+    near = xp.sqrt(ev.x_e * ev.x_e + ev.y_e * ev.y_e) <= config.max_distance
+    off_path = xp.where(near, False, True)
+    at_end = (s >= path.length) & (not path.closed)
+    return off_path, at_end
 
 
 def _positive(name: str, value) -> float:
