@@ -574,7 +574,10 @@ class WaypointPath(Path):
             out = (xy[..., 0], xy[..., 1], d[..., 0], d[..., 1], dd[..., 0], dd[..., 1])
             return tuple(float(v) for v in out) if xp.name == "math" else out
         _, xy, d, dd = self._casadi_splines()
-        a, b, c = xy(t), d(t), dd(t)
+        # CasADi's degree-1 B-spline is off exactly at the first knot of a periodic knot
+        # vector; nudging t by 1e-12 of the domain changes kappa by far less than rounding.
+        nudge = 1e-12 * (self._t1 - self._t0)
+        a, b, c = xy(t), d(t), dd(xp.minimum(xp.maximum(t, self._t0 + nudge), self._t1 - nudge))
         return a[0], a[1], b[0], b[1], c[0], c[1]
 
     def __getstate__(self):
