@@ -25,35 +25,49 @@ from omr_gym.evaluation import (
 from omr_gym.paths import PATH_NAMES
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):
+        # One line, like the other input errors (the usage is in --help).
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         description="Evaluate agents on OMRPathFollow-v0; print Table 1 (ours beside the paper's) and write "
-                    "table1.md, results.json and figures.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                    "table1.md, results.json and figures/ into --out.",
+        epilog="Exit status 2 on bad input, before any rollout and without writing anything.",
     )
     parser.add_argument(
-        "--agents", default=None,
-        help=f"comma-separated agents: {AGENT_CHOICES}. Default: NC,VC,VS,TP25,TP50,MPC3,MPC15,FS plus PPO/BC "
-             "when their model files exist (MPC/PPO/BC are skipped with a note while their modules are missing)")
+        "--agents", metavar="LIST", default=None,
+        help=f"comma-separated agents: {AGENT_CHOICES}. NC/VC/VS/TP are the constant u_ref = 0.2 m/s under "
+             "saturation none/clip/scale/priority; FS is the largest feasible u_R. Default: "
+             "NC,VC,VS,TP25,TP50,MPC3,MPC15,FS, plus PPO and BC when their model files exist; in the default "
+             "set MPC/PPO/BC are skipped with a note while agents.mpc / agents.policy are missing")
     parser.add_argument(
         "--path", default="eight",
-        help=f"reference path: {', '.join(PATH_NAMES)}, or a waypoint file (CSV/whitespace N x 2 in m, or .npy). "
-             "Table 1's paper values are shown for 'eight' only")
+        help=f"reference path: {', '.join(PATH_NAMES)}, or a waypoint file (CSV or whitespace-separated N x 2 "
+             "in m, or a .npy array). The paper's Table 1 values are shown for 'eight' with 60 s episodes only. "
+             "Default: eight")
     parser.add_argument(
-        "--saturation", default=None,
-        help="wheel saturation for the agents whose strategy is a setting (MPC*, FS, PPO, BC; default clip): "
-             "none, clip, scale, priority or priority:<share>. NC/VC/VS/TP* are defined by their strategy "
-             "and keep it")
-    parser.add_argument("--horizon", default="", help="extra MPC horizons in steps, comma-separated (e.g. 5,30): "
-                                                      "adds MPC<h> agents")
-    parser.add_argument("--seeds", type=int, default=0,
+        "--saturation", metavar="STRATEGY", default=None,
+        help="wheel saturation for the agents whose strategy is a setting (MPC*, FS, PPO, BC): none, clip, "
+             "scale, priority or priority:<share in [0, 1]>. NC/VC/VS/TP* are defined by their strategy and "
+             "keep it. Default: clip")
+    parser.add_argument("--horizon", metavar="H[,H...]", default="",
+                        help="extra MPC horizons in steps, comma-separated (e.g. 5,30); adds MPC<h> agents. "
+                             "Default: none")
+    parser.add_argument("--seeds", metavar="N", type=int, default=0,
                         help="N > 0: N random initial conditions (env.reset(seed=0..N-1)) instead of the paper's "
-                             "start; metrics are means with <metric>_std")
-    parser.add_argument("--episode-seconds", type=float, default=60.0, help="episode length in s")
-    parser.add_argument("--workers", type=int, default=1, help="processes for parallel rollouts")
-    parser.add_argument("--models", default="models", help="folder holding ppo_omr.zip and bc_omr.zip")
-    parser.add_argument("--no-plots", action="store_true", help="skip the figures")
-    parser.add_argument("--out", default="results", help="output folder")
+                             "start; each metric is the mean, with the sample std under <metric>_std. "
+                             "Default: 0 (the paper's start)")
+    parser.add_argument("--episode-seconds", metavar="T", type=float, default=60.0,
+                        help="episode length in s. Default: 60")
+    parser.add_argument("--workers", metavar="N", type=int, default=1,
+                        help="processes for parallel rollouts (1 = in this process). Default: 1")
+    parser.add_argument("--models", metavar="DIR", default="models",
+                        help="folder holding ppo_omr.zip and bc_omr.zip. Default: models")
+    parser.add_argument("--no-plots", action="store_true", help="skip the figures. Default: figures are written")
+    parser.add_argument("--out", metavar="DIR", default="results", help="output folder. Default: results")
     return parser.parse_args(argv)
 
 
