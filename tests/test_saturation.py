@@ -86,8 +86,11 @@ def test_vectorised_over_a_batch():
         assert_allclose(batch, rows, atol=1e-15)
 
 
-@pytest.mark.parametrize("strategy, share, match", [("bogus", 0.5, "valid choices: 'none', 'clip', 'scale', 'priority'"),
-                                                    ("priority", 1.5, "priority_share")])
+BAD = [("bogus", 0.5, "valid choices: 'none', 'clip', 'scale', 'priority'"),
+       ("priority", 1.5, "priority_share")]
+
+
+@pytest.mark.parametrize("strategy, share, match", BAD)
 def test_bad_strategy(strategy, share, match):
     with pytest.raises(ValueError, match=match):
         saturate(np.zeros(3), strategy, ROBOT, share)
