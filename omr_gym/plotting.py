@@ -168,12 +168,24 @@ def plot_comparison(runs: Mapping[str, tuple[Mapping[str, np.ndarray], Path]], q
     return fig
 
 
-def save_figure(fig, filename: str | os.PathLike, dpi: int = 80) -> None:
-    """Save ``fig`` as PNG through a temporary file and os.replace (no partial files)."""
+def save_figure(fig, filename: str | os.PathLike, dpi: int = 80, colors: int = 64) -> None:
+    """Save ``fig`` as a palette PNG through a temporary file and os.replace (no partial files).
+
+    Line plots survive a ``colors``-entry adaptive palette unchanged to the eye, at about a
+    third of the size of an RGBA PNG (the figures are committed to docs/).
+    """
+    import io
+
+    from PIL import Image
+
     filename = FsPath(filename)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    buf.seek(0)
+    image = Image.open(buf).convert("RGB").quantize(colors=colors, method=Image.Quantize.MEDIANCUT)
     tmp = filename.with_name(f".{filename.name}.tmp")
     try:
-        fig.savefig(tmp, format="png", dpi=dpi)
+        image.save(tmp, format="PNG", optimize=True)
         os.replace(tmp, filename)
     finally:
         if tmp.exists():
