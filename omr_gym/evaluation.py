@@ -520,8 +520,8 @@ def run_evaluation(config: EvalConfig, progress: bool | None = None,
 
 # --------------------------------------------------------------------------- reporting
 def _fmt(value: float, decimals: int) -> str:
-    if decimals and value != 0.0 and abs(value) < 0.5 * 10.0**-decimals:
-        return f"{value:.1e}"  # would print as zero at the paper's precision
+    if decimals and 1e-12 < abs(value) < 0.5 * 10.0**-decimals:
+        return f"{value:.1e}"  # would print as zero at the paper's precision (below 1e-12: round-off)
     return f"{value:.{decimals}f}"
 
 
