@@ -298,3 +298,27 @@ def test_extended_observation():
     assert obs.shape == (10,)
     assert obs[9] == pytest.approx(info["max_feasible_speed"] / 0.2, rel=1e-6)
     assert obs[3] ** 2 + obs[4] ** 2 == pytest.approx(1.0, rel=1e-6)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_ENVS = {}
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.sampled_from(["clip", "scale", "priority"]),
+    st.floats(0.0, 12.8), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-math.pi, math.pi),
+    st.lists(st.floats(0.0, 0.4), min_size=1, max_size=8),
+)
+def test_property_applied_wheels_within_limit_from_any_state(saturation, s, dx, dy, theta, actions):
+    env = _ENVS.setdefault(saturation, gym.make(ENV_ID, saturation=saturation, priority_share=0.3))
+    env.reset(options={"pose": (dx, dy, theta), "s": s})
+    for a in actions:
+        _, _, terminated, _, info = env.step(np.array([a], np.float32))
+        assert np.max(np.abs(info["wheel_speeds_applied"])) <= 0.3 * (1 + 1e-12)
+        if np.max(np.abs(info["wheel_speeds_commanded"])) <= 0.3:
+            assert_allclose(info["wheel_speeds_applied"], info["wheel_speeds_commanded"], rtol=0, atol=0)
+        if terminated:
+            break
