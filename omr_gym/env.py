@@ -217,10 +217,13 @@ class OMRPathFollowEnv(gym.Env):
         x, y, theta, s = self._state
         cost_tracking, cost_speed, cost_wheel, saturated = stage_cost(cfg, ev, u_R, MATH)
         # Every strategy leaves feasible wheel speeds unchanged (tested), so the saturation
-        # function is only called when a wheel is over the limit.
+        # function is only called when a wheel is over the limit (exactly: ``saturated``
+        # allows 1e-9 of round-off for counting, the applied speeds allow none).
+        law = ev.law
+        over = max(abs(law.q1), abs(law.q2), abs(law.q3)) * u_R > cfg.robot.q_max
         nx, ny, nth, ns, q_cmd, q_app, body = advance(
-            x, y, theta, s, u_R, ev.law, cfg.robot, cfg.dt, cfg.integrator,
-            self._saturate if saturated else None, MATH)
+            x, y, theta, s, u_R, law, cfg.robot, cfg.dt, cfg.integrator,
+            self._saturate if over else None, MATH)
         q_cmd = np.array(q_cmd)
         q_app = np.array([float(q) for q in q_app])
 
