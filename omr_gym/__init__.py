@@ -33,6 +33,7 @@ if ENV_ID not in registry:
     register(
         id=ENV_ID,
         entry_point="omr_gym.env:OMRPathFollowEnv",
+        vector_entry_point="omr_gym.vector_env:OMRPathFollowVectorEnv",
         max_episode_steps=EPISODE_STEPS,
     )
 

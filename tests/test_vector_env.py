@@ -1,0 +1,190 @@
+"""The batched env against N single envs, and its Stable-Baselines3 adapter."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import omr_gym
+from omr_gym.vector_env import OMRPathFollowVectorEnv, SB3VecEnv
+
+ENV_ID = "OMRPathFollow-v0"
+SEED = 123
+
+
+def _lockstep(n: int, steps: int, seed: int = SEED, actions_seed: int = 0, **kwargs):
+    """Step the batched env and n single envs with the same actions; return the event counts."""
+    max_steps = kwargs.pop("max_episode_steps", 1200)
+    venv = gym.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                        max_episode_steps=max_steps, **kwargs)
+    singles = [gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs) for _ in range(n)]
+    obs, infos = venv.reset(seed=seed)
+    for i, env in enumerate(singles):
+        o, info = env.reset(seed=seed + i)
+        np.testing.assert_allclose(obs[i], o, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(infos["pose"][i], info["pose"], rtol=0, atol=1e-12)
+        assert infos["path"][i].length == pytest.approx(info["path"].length, abs=1e-12)
+    rng = np.random.default_rng(actions_seed)
+    counts = {"terminated": 0, "truncated": 0, "saturated": 0}
+    for _ in range(steps):
+        actions = rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32)  # some get clipped
+        obs, rewards, terminated, truncated, infos = venv.step(actions)
+        for i, env in enumerate(singles):
+            o, r, te, tr, info = env.step(actions[i])
+            assert (te, tr) == (bool(terminated[i]), bool(truncated[i]))
+            assert rewards[i] == pytest.approx(r, rel=0, abs=1e-12)
+            step_info = infos["final_info"] if (te or tr) else infos
+            for key in ("wheel_speeds_commanded", "wheel_speeds_applied", "cost_tracking", "speed"):
+                np.testing.assert_allclose(step_info[key][i], info[key], rtol=0, atol=1e-12, err_msg=key)
+            assert bool(step_info["saturated"][i]) == info["saturated"]
+            counts["saturated"] += info["saturated"]
+            if te or tr:
+                np.testing.assert_allclose(infos["final_obs"][i], o, rtol=0, atol=1e-12)
+                counts["terminated"] += te
+                counts["truncated"] += tr and not te
+                o, info = env.reset()
+                assert infos["_final_obs"][i] and infos["_path"][i]
+            np.testing.assert_allclose(obs[i], o, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(infos["pose"][i], info["pose"], rtol=0, atol=1e-12)
+            assert infos["s"][i] == pytest.approx(info["s"], rel=0, abs=1e-12)
+    return counts
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"observation": "extended", "saturation": "priority", "integrator": "exact"},
+        {"path": "circle", "saturation": "scale", "wheel_penalty": 2.0},
+        {"path": "line", "observation": "extended"},
+    ],
+)
+def test_lockstep_with_single_envs_across_resets(kwargs):
+    # A short time limit and a tight distance bound make both kinds of episode end frequent.
+    counts = _lockstep(4, 150, max_episode_steps=40, max_distance=0.6, **kwargs)
+    assert counts["terminated"] > 0 and counts["truncated"] > 0
+    assert counts["saturated"] > 0
+
+
+def test_lockstep_random_paths():
+    # path="random": every sub-env draws its own curve at each reset from its own generator.
+    counts = _lockstep(3, 90, path="random", observation="extended", max_episode_steps=30)
+    assert counts["truncated"] > 0
+
+
+def test_lockstep_full_episode_default_time_limit():
+    counts = _lockstep(2, 1201, seed=7)
+    assert counts["truncated"] == 2
+
+
+def test_per_env_paths_match_single_envs():
+    specs = ["eight", "circle", "random", "eight"]
+    venv = OMRPathFollowVectorEnv(num_envs=4, paths=specs, observation="extended", max_episode_steps=25)
+    singles = [gym.make(ENV_ID, path=p, observation="extended", max_episode_steps=25) for p in specs]
+    obs, _ = venv.reset(seed=5)
+    assert venv.paths[0] is venv.paths[3]  # shared, evaluated as one group
+    expected = [env.reset(seed=5 + i)[0] for i, env in enumerate(singles)]
+    np.testing.assert_allclose(obs, np.stack(expected), rtol=0, atol=1e-12)
+    actions = np.full((4, 1), 0.3, dtype=np.float32)
+    for _ in range(60):
+        obs, rewards, terminated, truncated, _ = venv.step(actions)
+        for i, env in enumerate(singles):
+            o, r, te, tr, _ = env.step(actions[i])
+            if te or tr:
+                o, _ = env.reset()
+            np.testing.assert_allclose(obs[i], o, rtol=0, atol=1e-12)
+            assert rewards[i] == pytest.approx(r, rel=0, abs=1e-12)
+
+
+def test_make_vec_returns_the_batched_env_with_its_autoreset_mode():
+    venv = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point")
+    assert isinstance(venv.unwrapped, OMRPathFollowVectorEnv)
+    assert venv.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
+    assert venv.unwrapped.max_episode_steps == omr_gym.EPISODE_STEPS
+    obs, _ = venv.reset(seed=0)
+    assert obs.shape == (3, 3) and obs.dtype == np.float32
+    assert venv.single_observation_space.contains(obs[0])
+    assert venv.observation_space.contains(obs)
+
+
+def test_scenario_option_and_reset_mask():
+    venv = OMRPathFollowVectorEnv(num_envs=3)
+    single = gym.make(ENV_ID)
+    obs, _ = venv.reset(seed=1, options={"scenario": "paper"})
+    o, _ = single.reset(options={"scenario": "paper"})
+    np.testing.assert_allclose(obs, np.stack([o] * 3), atol=1e-12)
+    venv.step(np.full((3, 1), 0.2))
+    mask = np.array([False, True, False])
+    before = venv.state
+    obs, infos = venv.reset(options={"scenario": "paper", "reset_mask": mask})
+    np.testing.assert_allclose(obs[1], o, atol=1e-12)
+    np.testing.assert_array_equal(venv.state[[0, 2]], before[[0, 2]])
+    np.testing.assert_array_equal(infos["_s"], mask)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "actions", "match"),
+    [
+        ({"num_envs": 0}, None, "num_envs"),
+        ({"num_envs": 2, "paths": ["eight"]}, None, "one spec per sub-env"),
+        ({"num_envs": 2, "observation": "pixels"}, None, "observation"),
+        ({"num_envs": 2}, np.zeros((3, 1)), "shape"),
+        ({"num_envs": 2}, np.array([[0.1], [np.nan]]), "finite"),
+    ],
+)
+def test_errors(kwargs, actions, match):
+    with pytest.raises(ValueError, match=match):
+        venv = OMRPathFollowVectorEnv(**kwargs)
+        venv.reset(seed=0)
+        venv.step(actions)
+
+
+def test_sb3_adapter_matches_dummy_vec_env():
+    from stable_baselines3.common.env_checker import check_env  # noqa: F401  (import check)
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    n, max_steps = 3, 20
+    adapter = SB3VecEnv(OMRPathFollowVectorEnv(num_envs=n, max_distance=0.6, max_episode_steps=max_steps),
+                        info_keys=("saturated", "s"))
+    dummy = DummyVecEnv([lambda: gym.make(ENV_ID, max_distance=0.6, max_episode_steps=max_steps)] * n)
+    assert adapter.num_envs == n
+    assert adapter.observation_space == dummy.observation_space
+    assert adapter.action_space == dummy.action_space
+    adapter.seed(11)
+    dummy.seed(11)
+    np.testing.assert_allclose(adapter.reset(), dummy.reset(), atol=1e-12)
+    rng = np.random.default_rng(3)
+    ends = {"terminal": 0, "truncated": 0}
+    for _ in range(60):
+        actions = rng.uniform(0.0, 0.4, size=(n, 1)).astype(np.float32)
+        obs_a, rew_a, done_a, infos_a = adapter.step(actions)
+        obs_d, rew_d, done_d, infos_d = dummy.step(actions)
+        assert obs_a.shape == (n, 3) and rew_a.dtype == np.float32 and done_a.dtype == bool
+        np.testing.assert_allclose(obs_a, obs_d, atol=1e-12)
+        np.testing.assert_allclose(rew_a, rew_d, atol=1e-6)
+        np.testing.assert_array_equal(done_a, done_d)
+        for ia, id_ in zip(infos_a, infos_d, strict=True):
+            assert ia["saturated"] == id_["saturated"]
+            assert ia["s"] == pytest.approx(id_["s"], abs=1e-12)
+            assert ("terminal_observation" in ia) == ("terminal_observation" in id_)
+            if "terminal_observation" in ia:
+                np.testing.assert_allclose(ia["terminal_observation"], id_["terminal_observation"], atol=1e-12)
+                assert ia["TimeLimit.truncated"] == id_["TimeLimit.truncated"]
+                ends["truncated" if ia["TimeLimit.truncated"] else "terminal"] += 1
+    assert ends["terminal"] > 0 and ends["truncated"] > 0
+    assert adapter.get_attr("config")[0] is adapter.venv.config
+    assert adapter.get_attr("path", [1])[0] is adapter.venv.paths[1]
+    assert adapter.env_is_wrapped(gym.Wrapper) == [False] * n
+
+
+def test_sb3_ppo_learns_through_the_adapter():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    env = VecMonitor(SB3VecEnv(OMRPathFollowVectorEnv(num_envs=4, max_episode_steps=50)))
+    model = PPO("MlpPolicy", env, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(total_timesteps=256)
+    action, _ = model.predict(env.reset(), deterministic=True)
+    assert action.shape == (4, 1)
