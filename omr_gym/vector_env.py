@@ -272,10 +272,11 @@ class OMRPathFollowVectorEnv(VectorEnv):
         cfg = self.config
         ev = self._ev
         cost_tracking, cost_speed, cost_wheel, saturated = stage_cost(cfg, ev, u_R)
-        needs_saturation = cfg.saturation is not Saturation.NONE and saturated.any()
+        # Every strategy returns feasible wheel speeds unchanged, bit for bit, so saturating
+        # all sub-envs applies the same speeds as the single env's "only when over q_max".
         nx, ny, nth, ns, q_cmd, q_app, body = advance(
             self._x, self._y, self._theta, self._s, u_R, ev.law, cfg.robot, cfg.dt, cfg.integrator,
-            self._saturate if needs_saturation else None)
+            None if cfg.saturation is Saturation.NONE else self._saturate)
         step_info = {
             "wheel_speeds_commanded": np.stack(q_cmd, axis=-1),
             "wheel_speeds_applied": np.stack(np.broadcast_arrays(*q_app), axis=-1),
