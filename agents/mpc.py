@@ -1,0 +1,592 @@
+"""The MPC expert: the forward velocity u_R that the paper's MPC chooses (Section 4.1, Eq. 11-12).
+
+At every sampling instant the agent solves, for the current pose and arc length,
+
+    min_u   sum_{k=1..N} x_k^T Q x_k + R (u_{k-1} - u_ref)^2
+    s.t.    z_{k+1} = closed_loop_step(z_k, u_k)              (the env's own step, no saturation)
+            |u_k g_i(z_k)| <= q_max, i = 1, 2, 3, k = 0..N-1   (commanded wheel speeds, Eq. 4 and 9)
+            u_min <= u_k <= u_max
+
+with z = (x, y, theta, s), x_k = (x_e, y_e, theta_e) at z_k (Eq. 7) and T_p = T_C = N steps.
+The cost takes the errors at the states 1..N *after* each input: the error at z_0 does not
+depend on the inputs, so it would only shift the cost.  The wheel constraint is imposed at the
+sampling instants 0..N-1; the law is held over each step, so it bounds the wheels over the
+whole step (omr_gym.dynamics).  The first input is sent, the rest warm-starts the next solve.
+
+The prediction model is :func:`omr_gym.dynamics.evaluate_law` and :func:`omr_gym.dynamics.advance`
+evaluated on CasADi symbols, the functions the simulator runs on floats, so a predicted
+trajectory equals the simulated one (tests/test_mpc.py checks it to 1e-9).
+
+Solvers (``MPCSettings.solver``):
+
+``"sqp"`` (default)
+    A Gauss-Newton SQP in NumPy.  One CasADi function returns the residuals
+    sqrt(Q) x_k, their Jacobian, the wheel constraints and their Jacobian (sensitivities by
+    the chain rule through the per-step Jacobians, so the graph stays linear in N instead of
+    expanding the path's Fourier series once per input); DAQP solves each dense QP.  Both are
+    called through CasADi's buffer interface (no conversion per call) and the function is
+    compiled with the system C compiler when ``jit`` is set.  Steps are globalised by an l1
+    merit line search; it stops when a full step is below ``tol``.
+``"ipopt"``, ``"sqpmethod"``
+    CasADi's ``nlpsol`` on the same NLP written plainly in MX (a reference and a fallback for
+    machines without a C compiler; much slower).
+
+If a solve fails (iteration limit, infeasible QP, a point that breaks the wheel limit), the
+agent sends the closed-form safe speed min(u_ref, largest feasible u_R) and counts a failure.
+Whatever the solver returns, the first input is clipped to the largest feasible u_R at the
+current state, so the commanded wheels never exceed q_max.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from omr_gym.backend import casadi_ops
+from omr_gym.dynamics import advance, closed_loop_step, evaluate_law
+
+__all__ = ["MPC_PRESETS", "MPCAgent", "MPCSettings", "MPCSolution", "reference_nlp"]
+
+SOLVERS = ("sqp", "ipopt", "sqpmethod")
+
+#: Relative slack in the merit line search's Armijo test (round-off of the cost near optimum).
+_ARMIJO = 1e-4
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings of the MPC expert (units: m/s for speeds and tolerances on u_R).
+
+    Attributes:
+        horizon: N, prediction and control horizon in sampling steps (T_p = T_C = N Delta).
+        Q: diagonal of the state weight for (x_e, y_e, theta_e); None takes ``env.config.Q``.
+        R: weight of (u_R - u_ref)^2; None takes ``env.config.R``.
+        u_min: lower bound on u_R in m/s (0: the robot may stop).
+        u_max: upper bound on u_R in m/s; None takes ``env.config.u_max``.
+        solver: ``"sqp"`` (Gauss-Newton SQP + DAQP, default), ``"ipopt"`` or ``"sqpmethod"``.
+        tol: the SQP stops when a full step changes no input by more than ``tol`` m/s.
+        feasibility_tol: largest accepted excess of a predicted wheel speed over q_max, m/s;
+            a solution beyond it counts as a failure.
+        max_iter: iteration limit of the solver (0 makes every solve fail: a test hook).
+        jit: compile the SQP's model function with the system C compiler (paths with SX
+            support); about three seconds per new path for N = 15, then about four times
+            faster.  Falls back to CasADi's virtual machine if compilation fails.
+        jit_flags: compiler flags for ``jit``.
+        solver_options: extra options, passed to ``nlpsol`` for ``"ipopt"``/``"sqpmethod"``
+            or to DAQP (key ``"daqp"``) for ``"sqp"``.
+    """
+
+    horizon: int = 15
+    Q: tuple[float, float, float] | None = None
+    R: float | None = None
+    u_min: float = 0.0
+    u_max: float | None = None
+    solver: str = "sqp"
+    tol: float = 1e-9
+    feasibility_tol: float = 1e-9
+    max_iter: int = 50
+    jit: bool = True
+    jit_flags: tuple[str, ...] = ("-O1",)
+    solver_options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first setting that is out of range."""
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
+            raise ValueError(f"MPCSettings.horizon must be an integer >= 1 (steps), got {self.horizon!r}")
+        if self.Q is not None:
+            q = np.asarray(self.Q, dtype=float).ravel()
+            if q.shape != (3,) or not np.all(np.isfinite(q)) or np.any(q < 0):
+                raise ValueError(f"MPCSettings.Q must be three non-negative finite weights, got {self.Q!r}")
+        if self.R is not None and not (_is_number(self.R) and math.isfinite(self.R) and self.R >= 0):
+            raise ValueError(f"MPCSettings.R must be a non-negative finite weight, got {self.R!r}")
+        if not (_is_number(self.u_min) and math.isfinite(self.u_min) and self.u_min >= 0):
+            raise ValueError(f"MPCSettings.u_min must be a non-negative finite speed in m/s, got {self.u_min!r}")
+        if self.u_max is not None:
+            if not (_is_number(self.u_max) and math.isfinite(self.u_max) and self.u_max > 0):
+                raise ValueError(f"MPCSettings.u_max must be a positive finite speed in m/s, got {self.u_max!r}")
+            if self.u_max < self.u_min:
+                raise ValueError(f"MPCSettings.u_min ({self.u_min}) must not exceed u_max ({self.u_max})")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"MPCSettings.solver must be one of {SOLVERS}, got {self.solver!r}")
+        for name in ("tol", "feasibility_tol"):
+            value = getattr(self, name)
+            if not (_is_number(value) and math.isfinite(value) and value > 0):
+                raise ValueError(f"MPCSettings.{name} must be a positive finite number, got {value!r}")
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 0:
+            raise ValueError(f"MPCSettings.max_iter must be an integer >= 0, got {self.max_iter!r}")
+        if not isinstance(self.jit, bool):
+            raise ValueError(f"MPCSettings.jit must be True or False, got {self.jit!r}")
+        if not all(isinstance(f, str) for f in self.jit_flags):
+            raise ValueError(f"MPCSettings.jit_flags must be strings, got {self.jit_flags!r}")
+        if not isinstance(self.solver_options, dict):
+            raise ValueError(f"MPCSettings.solver_options must be a dict, got {self.solver_options!r}")
+
+
+#: The paper's two MPC columns of Table 1 (T_p = T_C = 3 Delta and 15 Delta).
+MPC_PRESETS = {"MPC3": MPCSettings(horizon=3), "MPC15": MPCSettings(horizon=15)}
+
+
+class MPCSolution(NamedTuple):
+    """One solve: the input sequence u (N,) in m/s, the optimal cost, iterations, success."""
+
+    u: np.ndarray
+    cost: float
+    iterations: int
+    success: bool
+    lam_g: np.ndarray  # (3N,) multipliers of the wheel constraints
+    lam_x: np.ndarray  # (N,) multipliers of the bounds
+
+
+# --------------------------------------------------------------------------------------
+# Prediction model
+# --------------------------------------------------------------------------------------
+
+
+class _Problem(NamedTuple):
+    """What fixes one NLP: model (path, robot, gains, dt, integrator) and cost/bounds."""
+
+    path: Any
+    config: Any
+    horizon: int
+    Q: tuple[float, float, float]
+    R: float
+    u_ref: float
+    u_min: float
+    u_max: float
+    q_max: float
+
+
+def _stage_function(problem: _Problem, sym) -> ca.Function:
+    """One step of the closed loop on symbols, with its Jacobians.
+
+    (z, u) -> (x_e, y_e, theta_e) at z, wheel speeds per unit u_R at z, next z, and
+    d errors / dz, d wheels / dz, d next / dz, d next / du.
+    """
+    cfg = problem.config
+    xp = casadi_ops()
+    z, u = sym.sym("z", 4), sym.sym("u")
+    ev = evaluate_law(z[0], z[1], z[2], z[3], problem.path, cfg.robot, cfg.gains, xp)
+    nx, ny, nth, ns, *_ = advance(z[0], z[1], z[2], z[3], u, ev.law, cfg.robot, cfg.dt, cfg.integrator, None, xp)
+    e = ca.vertcat(ev.x_e, ev.y_e, ev.theta_e)
+    g = ca.vertcat(ev.law.q1, ev.law.q2, ev.law.q3)
+    z_next = ca.vertcat(nx, ny, nth, ns)
+    return ca.Function(
+        "omr_stage", [z, u],
+        [e, g, z_next, ca.jacobian(e, z), ca.jacobian(g, z), ca.jacobian(z_next, z), ca.jacobian(z_next, u)],
+    )
+
+
+def _horizon_expressions(problem: _Problem, sym):
+    """Rollout over the horizon with sensitivities d z_k / d u by the chain rule.
+
+    Returns symbols (u, p) and expressions: residuals r = sqrt(Q) x_k (k = 1..N) stacked
+    (3N,), dr/du (3N, N), wheel speeds c = u_k g(z_k) (k = 0..N-1) (3N,), dc/du (3N, N), the
+    states (4, N+1) and the errors (3, N+1).
+    """
+    N = problem.horizon
+    stage = _stage_function(problem, sym)
+    u, p = sym.sym("u", N), sym.sym("p", 4)
+    sqrt_q = ca.diag(ca.DM(np.sqrt(problem.Q)))
+    z, Z = p, sym.zeros(4, N)  # Z = d z_k / d u, zero in the columns j >= k
+    res, jac_res, wheels, jac_wheels, states, errors = [], [], [], [], [p], []
+    for k in range(N + 1):
+        e_k, g_k, z_next, de, dg, A, B = stage(z, u[k] if k < N else 0.0)
+        errors.append(e_k)
+        if k > 0:
+            res.append(sqrt_q @ e_k)
+            jac_res.append(sqrt_q @ (de @ Z))
+        if k == N:
+            break
+        unit = ca.DM.zeros(1, N)
+        unit[k] = 1.0
+        wheels.append(u[k] * g_k)
+        jac_wheels.append(u[k] * (dg @ Z) + g_k @ unit)  # d(u_k g(z_k)) / du
+        Z = A @ Z + B @ unit
+        z = z_next
+        states.append(z)
+    return (u, p, ca.vertcat(*res), ca.densify(ca.vertcat(*jac_res)), ca.vertcat(*wheels),
+            ca.densify(ca.vertcat(*jac_wheels)), ca.horzcat(*states), ca.horzcat(*errors))
+
+
+def reference_nlp(problem_or_env, horizon: int | None = None, sym=ca.MX) -> dict:
+    """The same NLP written plainly (one :func:`closed_loop_step` per step), for ``nlpsol``.
+
+    ``problem_or_env`` is an env (uses its config, path and the paper's cost) or an internal
+    problem.  Returns ``{"x": u (N,), "p": (x, y, theta, s), "f": cost, "g": wheel speeds (3N,)}``
+    with bounds ``lbx``, ``ubx``, ``lbg``, ``ubg`` beside them.  Used by the ``"ipopt"`` and
+    ``"sqpmethod"`` solvers and as the benchmark's baseline.
+    """
+    problem = problem_or_env if isinstance(problem_or_env, _Problem) else _problem_for_env(
+        problem_or_env, MPCSettings(horizon=horizon or 15), problem_or_env.unwrapped.path)
+    cfg, N = problem.config, problem.horizon
+    xp = casadi_ops()
+    u, p = sym.sym("u", N), sym.sym("p", 4)
+    x, y, theta, s = p[0], p[1], p[2], p[3]
+    cost, wheels = 0, []
+    for k in range(N):
+        out = closed_loop_step(x, y, theta, s, u[k], problem.path, cfg.robot, cfg.gains, cfg.dt,
+                               cfg.integrator, None, xp)
+        wheels += list(out.wheels_commanded)
+        x, y, theta, s = out.x, out.y, out.theta, out.s
+        ev = evaluate_law(x, y, theta, s, problem.path, cfg.robot, cfg.gains, xp)
+        cost += (problem.Q[0] * ev.x_e**2 + problem.Q[1] * ev.y_e**2 + problem.Q[2] * ev.theta_e**2
+                 + problem.R * (u[k] - problem.u_ref) ** 2)
+    return {
+        "x": u, "p": p, "f": cost, "g": ca.vertcat(*wheels),
+        "lbx": np.full(N, problem.u_min), "ubx": np.full(N, problem.u_max),
+        "lbg": np.full(3 * N, -problem.q_max), "ubg": np.full(3 * N, problem.q_max),
+    }
+
+
+def _problem_for_env(env, settings: MPCSettings, path) -> _Problem:
+    cfg = env.unwrapped.config
+    return _Problem(
+        path=path, config=cfg, horizon=int(settings.horizon),
+        Q=tuple(float(q) for q in (cfg.Q if settings.Q is None else settings.Q)),
+        R=float(cfg.R if settings.R is None else settings.R),
+        u_ref=float(cfg.u_ref), u_min=float(settings.u_min),
+        u_max=float(cfg.u_max if settings.u_max is None else settings.u_max),
+        q_max=float(cfg.robot.q_max),
+    )
+
+
+def _bind(fn: ca.Function, inputs: list[np.ndarray]):
+    """A zero-copy evaluator of ``fn``: inputs and outputs bound once as NumPy arrays."""
+    buf, trigger = fn.buffer()
+    outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+    for i, a in enumerate(inputs):
+        buf.set_arg(i, memoryview(a))
+    for i, a in enumerate(outputs):
+        buf.set_res(i, memoryview(a))
+    return buf, trigger, outputs
+
+
+class _Model:
+    """The horizon's model and solver for one path, built once and then only evaluated."""
+
+    def __init__(self, problem: _Problem, settings: MPCSettings) -> None:
+        t0 = time.perf_counter()
+        self.problem, self.settings = problem, settings
+        N = problem.horizon
+        sym = ca.SX if problem.path.supports_sx else ca.MX
+        u, p, r, jr, c, jc, states, errors = _horizon_expressions(problem, sym)
+        self.rollout = ca.Function("omr_rollout", [u, p], [states, errors, ca.reshape(c, 3, N)])
+        self.jit = False
+        self.solver = settings.solver
+        if settings.solver == "sqp":
+            model = ca.Function("omr_mpc_model", [u, p], [r, jr, c, jc])
+            if settings.jit and sym is ca.SX:
+                model, self.jit = _compile(model, [u, p], [r, jr, c, jc], settings.jit_flags)
+            self.u, self.p = np.zeros(N), np.zeros(4)
+            self._model_buf, self._eval, (self.r, jr_flat, self.c, self._jc_flat) = _bind(model, [self.u, self.p])
+            self.jr = jr_flat.reshape(3 * N, N, order="F")  # views of the output buffers
+            self.jc = self._jc_flat.reshape(3 * N, N, order="F")
+            self._model = model
+            self._build_qp(N)
+        else:
+            nlp = reference_nlp(problem, sym=sym)
+            opts = {"ipopt": {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                              "ipopt.max_iter": int(settings.max_iter), "ipopt.tol": settings.tol,
+                              "error_on_fail": False},
+                    "sqpmethod": {"qpsol": "qrqp", "print_time": False, "print_iteration": False,
+                                  "print_header": False, "print_status": False, "error_on_fail": False,
+                                  "max_iter": int(settings.max_iter), "tol_pr": settings.tol,
+                                  "tol_du": settings.tol,
+                                  "qpsol_options": {"print_iter": False, "print_header": False,
+                                                    "print_info": False, "error_on_fail": False}},
+                    }[settings.solver]
+            opts.update(settings.solver_options)
+            self._nlp = ca.nlpsol("omr_mpc", settings.solver, {k: nlp[k] for k in ("x", "p", "f", "g")}, opts)
+            self._bounds = {k: nlp[k] for k in ("lbx", "ubx", "lbg", "ubg")}
+        self.build_seconds = time.perf_counter() - t0
+
+    # ---------------------------------------------------------------- sqp internals
+    def _build_qp(self, N: int) -> None:
+        daqp = {"primal_tol": 1e-12, "iter_limit": 1000}
+        daqp.update(self.settings.solver_options.get("daqp", {}))
+        qp = ca.conic("omr_mpc_qp", "daqp", {"h": ca.Sparsity.dense(N, N), "a": ca.Sparsity.dense(3 * N, N)},
+                      {"daqp": daqp, "error_on_fail": False})
+        self.h = np.zeros(N * N)
+        self.hm = self.h.reshape(N, N)  # symmetric, so the storage order does not matter
+        self.g = np.zeros(N)
+        self.lba, self.uba = np.zeros(3 * N), np.zeros(3 * N)
+        self.lbx, self.ubx = np.zeros(N), np.zeros(N)
+        buf, self._qp_eval = qp.buffer()
+        self._qp_buf = buf  # keeps the buffer alive
+        for name, arr in (("h", self.h), ("g", self.g), ("a", self._jc_flat), ("lba", self.lba),
+                          ("uba", self.uba), ("lbx", self.lbx), ("ubx", self.ubx)):
+            buf.set_arg(qp.index_in(name), memoryview(arr))
+        self.d, self.lam_a, self.lam_xq = np.zeros(N), np.zeros(3 * N), np.zeros(N)
+        self._qp_cost = np.zeros(1)
+        for name, arr in (("x", self.d), ("cost", self._qp_cost), ("lam_a", self.lam_a), ("lam_x", self.lam_xq)):
+            buf.set_res(qp.index_out(name), memoryview(arr))
+        self._qp = qp
+
+    def _evaluate(self, u: np.ndarray) -> tuple[float, float]:
+        """Model at u: cost and l1 violation of the wheel limit (m/s); fills r, jr, c, jc."""
+        pr = self.problem
+        self.u[:] = u
+        self._eval()
+        du = u - pr.u_ref
+        cost = float(self.r @ self.r + pr.R * (du @ du))
+        viol = float(np.sum(np.maximum(np.abs(self.c) - pr.q_max, 0.0)))
+        return cost, viol
+
+    def _solve_qp(self, u: np.ndarray) -> bool:
+        pr = self.problem
+        np.matmul(self.jr.T, self.jr, out=self.hm)
+        self.hm *= 2.0
+        self.hm.flat[:: pr.horizon + 1] += 2.0 * pr.R + 1e-12  # Gauss-Newton Hessian, positive definite
+        np.multiply(self.jr.T @ self.r + pr.R * (u - pr.u_ref), 2.0, out=self.g)
+        np.subtract(-pr.q_max, self.c, out=self.lba)
+        np.subtract(pr.q_max, self.c, out=self.uba)
+        np.subtract(pr.u_min, u, out=self.lbx)
+        np.subtract(pr.u_max, u, out=self.ubx)
+        self._qp_eval()
+        d = self.d
+        if not np.all(np.isfinite(d)):
+            return False
+        lin = self.jc @ d
+        slack = 1e-9 + 1e-7 * float(np.max(np.abs(d)))
+        return bool(np.all(lin >= self.lba - slack) and np.all(lin <= self.uba + slack)
+                    and np.all(d >= self.lbx - slack) and np.all(d <= self.ubx + slack))
+
+    def solve(self, state: np.ndarray, u0: np.ndarray, lam_g0: np.ndarray, lam_x0: np.ndarray) -> MPCSolution:
+        if self.solver != "sqp":
+            return self._solve_nlpsol(state, u0, lam_g0, lam_x0)
+        pr, st = self.problem, self.settings
+        self.p[:] = state
+        u = np.clip(u0, pr.u_min, pr.u_max)
+        cost, viol = self._evaluate(u)
+        nu = max(1.0, 1.1 * float(np.max(np.abs(lam_g0), initial=0.0)))
+        lam_g, lam_x = lam_g0, lam_x0
+        for it in range(1, st.max_iter + 1):
+            if not (math.isfinite(cost) and self._solve_qp(u)):
+                return MPCSolution(u, cost, it, False, lam_g, lam_x)
+            d = self.d.copy()
+            lam_g, lam_x = self.lam_a.copy(), self.lam_xq.copy()
+            nu = max(nu, 1.1 * float(np.max(np.abs(lam_g), initial=0.0)))
+            merit = cost + nu * viol
+            slope = float(self.g @ d) - nu * viol
+            alpha = 1.0
+            while True:
+                trial = u + alpha * d
+                t_cost, t_viol = self._evaluate(trial)
+                t_merit = t_cost + nu * t_viol
+                if t_merit <= merit + _ARMIJO * alpha * min(slope, 0.0) + 1e-13 * (1.0 + abs(merit)):
+                    break
+                alpha *= 0.5
+                if alpha < 1e-6:
+                    return MPCSolution(u, cost, it, False, lam_g, lam_x)
+            u, cost, viol = trial, t_cost, t_viol
+            step = alpha * float(np.max(np.abs(d)))
+            if step <= st.tol and float(np.max(np.abs(self.c))) <= pr.q_max + st.feasibility_tol:
+                return MPCSolution(u.copy(), cost, it, True, lam_g, lam_x)
+        return MPCSolution(u, cost, st.max_iter, False, lam_g, lam_x)
+
+    def _solve_nlpsol(self, state, u0, lam_g0, lam_x0) -> MPCSolution:
+        pr = self.problem
+        try:
+            res = self._nlp(x0=np.clip(u0, pr.u_min, pr.u_max), p=state, lam_g0=lam_g0, lam_x0=lam_x0,
+                            **self._bounds)
+        except RuntimeError:
+            return MPCSolution(u0, math.inf, 0, False, lam_g0, lam_x0)
+        stats = self._nlp.stats()
+        u = np.asarray(res["x"], dtype=float).ravel()
+        g = np.asarray(res["g"], dtype=float).ravel()
+        ok = bool(stats.get("success", False)) and float(np.max(np.abs(g))) <= pr.q_max + self.settings.feasibility_tol
+        return MPCSolution(u, float(res["f"]), int(stats.get("iter_count", 0)), ok,
+                           np.asarray(res["lam_g"], dtype=float).ravel(), np.asarray(res["lam_x"], dtype=float).ravel())
+
+
+def _compile(fn: ca.Function, inputs, outputs, flags) -> tuple[ca.Function, bool]:
+    """``fn`` compiled by the system C compiler through CasADi's JIT, or ``fn`` itself."""
+    directory = tempfile.mkdtemp(prefix="omr_mpc_jit_")
+    opts = {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_temp_suffix": True,
+            "jit_name": "omr_mpc",
+            "jit_options": {"flags": list(flags), "verbose": False, "cleanup": False, "directory": directory + os.sep}}
+    try:
+        compiled = ca.Function(fn.name() + "_jit", inputs, outputs, opts)
+        return compiled, True
+    except RuntimeError as exc:  # no compiler: the virtual machine is slower but equivalent
+        warnings.warn(f"MPC model compilation failed, using CasADi's virtual machine: {exc}", stacklevel=3)
+        return fn, False
+    finally:  # the shared object is loaded by now; its files are not needed any more
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+# --------------------------------------------------------------------------------------
+# Agent
+# --------------------------------------------------------------------------------------
+
+
+class MPCAgent:
+    """The paper's MPC (Section 4.1): chooses u_R in m/s by solving Eq. 11-12 every step.
+
+    Build it with :meth:`from_env`; then ``reset()`` per episode and ``act(observation, info)``
+    per step.  It reads the pose, s and largest feasible u_R from ``info`` and the model from
+    ``env.unwrapped.config`` and the path (``info["path"]`` at reset, which changes on
+    ``path="random"``: the solver is rebuilt, or taken from a cache, when it does).
+    """
+
+    def __init__(self, env, settings: MPCSettings | None = None) -> None:
+        self.settings = MPCSettings() if settings is None else settings
+        self.settings.validate()
+        self._env = env.unwrapped
+        cfg = self._env.config
+        self.u_ref = float(cfg.u_ref)
+        u_max = cfg.u_max if self.settings.u_max is None else self.settings.u_max
+        if self.settings.u_min > u_max:
+            raise ValueError(f"MPCSettings.u_min ({self.settings.u_min}) exceeds u_max ({u_max})")
+        self._models: dict[int, tuple[Any, _Model]] = {}
+        self._model: _Model | None = None
+        self._path = None
+        self.last_solution: MPCSolution | None = None
+        self.reset()
+
+    @classmethod
+    def from_env(cls, env, horizon: int = 15, **settings) -> MPCAgent:
+        """An MPC for ``env`` (wrapped or not) with horizon N = ``horizon`` steps.
+
+        Other keyword arguments are :class:`MPCSettings` fields.
+        """
+        valid = {f.name for f in fields(MPCSettings)}
+        unknown = set(settings) - valid
+        if unknown:
+            raise ValueError(f"unknown MPC settings {sorted(unknown)}; valid: {sorted(valid)}")
+        return cls(env, MPCSettings(horizon=horizon, **settings))
+
+    @property
+    def horizon(self) -> int:
+        return int(self.settings.horizon)
+
+    def reset(self) -> None:
+        """Forget the warm start and clear the episode statistics."""
+        N = self.horizon
+        self._warm = None
+        self._lam_g, self._lam_x = np.zeros(3 * N), np.zeros(N)
+        self._solve_ms: list[float] = []
+        self._iterations: list[int] = []
+        self._failures = 0
+        self._steps = 0
+
+    # ---------------------------------------------------------------- model cache
+    def _use_path(self, path) -> _Model:
+        if path is self._path and self._model is not None:
+            return self._model
+        entry = self._models.get(id(path))
+        if entry is None or entry[0] is not path:
+            model = _Model(_problem_for_env(self._env, self.settings, path), self.settings)
+            if len(self._models) >= 8:  # path="random" draws a new curve every reset
+                self._models.pop(next(iter(self._models)))
+            self._models[id(path)] = (path, model)
+        else:
+            model = entry[1]
+        if path is not self._path:
+            self._warm = None
+        self._path, self._model = path, model
+        return model
+
+    @property
+    def model(self) -> _Model:
+        """The current path's model (built on first use)."""
+        return self._use_path(self._path if self._path is not None else self._env.path)
+
+    # ---------------------------------------------------------------- acting
+    def act(self, observation: np.ndarray, info: dict[str, Any]) -> float:
+        """u_R in m/s for the state in ``info`` (``pose``, ``s``, ``max_feasible_speed``)."""
+        path = info.get("path")
+        model = self._use_path(path if path is not None else (self._path or self._env.path))
+        pr = model.problem
+        u_feasible = float(info["max_feasible_speed"])
+        safe = min(self.u_ref, u_feasible, pr.u_max)
+        self._steps += 1
+        try:
+            state = np.array([*np.asarray(info["pose"], dtype=float), float(info["s"])])
+            u0 = self._initial_guess(safe)
+            t0 = time.perf_counter()
+            sol = model.solve(state, u0, self._lam_g, self._lam_x)
+            self._solve_ms.append(1e3 * (time.perf_counter() - t0))
+            self._iterations.append(sol.iterations)
+        except Exception as exc:  # never raise inside an episode
+            warnings.warn(f"MPC solve raised {type(exc).__name__}: {exc}; using the safe speed", stacklevel=2)
+            sol = None
+        self.last_solution = sol
+        if sol is None or not sol.success or not np.all(np.isfinite(sol.u)):
+            self._failures += 1
+            self._warm = None
+            self._lam_g[:], self._lam_x[:] = 0.0, 0.0
+            return max(0.0, safe)
+        # Shift for the next solve: drop the first input, repeat the last (primal and dual).
+        self._warm = np.concatenate([sol.u[1:], sol.u[-1:]])
+        self._lam_g = np.concatenate([sol.lam_g[3:], sol.lam_g[-3:]])
+        self._lam_x = np.concatenate([sol.lam_x[1:], sol.lam_x[-1:]])
+        # Last guard: the wheel limit at the current state in closed form.
+        return float(min(max(sol.u[0], 0.0), u_feasible, pr.u_max))
+
+    def _initial_guess(self, safe: float) -> np.ndarray:
+        if self._warm is not None:
+            return self._warm
+        return np.full(self.horizon, max(safe, 0.0))
+
+    def solve(self, pose, s: float, u0=None) -> MPCSolution:
+        """Solve the NLP at pose (x, y, theta) and arc length s without touching the warm start."""
+        model = self.model
+        N = self.horizon
+        guess = np.full(N, self.u_ref) if u0 is None else np.asarray(u0, dtype=float).ravel()
+        state = np.array([*np.asarray(pose, dtype=float), float(s)])
+        return model.solve(state, guess, np.zeros(3 * N), np.zeros(N))
+
+    def predict(self, pose, s: float, u_sequence) -> dict[str, np.ndarray]:
+        """The model's prediction for inputs ``u_sequence`` (N,) in m/s from (pose, s).
+
+        Returns ``states`` (N+1, 4) = (x, y, theta, s), ``errors`` (N+1, 3) = (x_e, y_e,
+        theta_e) and ``wheel_speeds`` (N, 3), the commanded wheel speeds in m/s.
+        """
+        u = np.asarray(u_sequence, dtype=float).ravel()
+        if u.shape != (self.horizon,):
+            raise ValueError(f"u_sequence must have the horizon's length {self.horizon}, got shape {u.shape}")
+        state = np.array([*np.asarray(pose, dtype=float), float(s)])
+        states, errors, wheels = self.model.rollout(u, state)
+        return {"states": np.array(states).T, "errors": np.array(errors).T, "wheel_speeds": np.array(wheels).T}
+
+    @property
+    def solve_times_ms(self) -> np.ndarray:
+        """This episode's solve times in ms, one per step (model building excluded)."""
+        return np.array(self._solve_ms, dtype=float)
+
+    def stats(self) -> dict[str, float]:
+        """Episode statistics: solve times in ms, mean iterations, failures, steps."""
+        t = np.asarray(self._solve_ms, dtype=float)
+        it = np.asarray(self._iterations, dtype=float)
+        nan = float("nan")
+        return {
+            "solve_ms_median": float(np.median(t)) if t.size else nan,
+            "solve_ms_p99": float(np.percentile(t, 99)) if t.size else nan,
+            "solve_ms_max": float(np.max(t)) if t.size else nan,
+            "solve_ms_mean": float(np.mean(t)) if t.size else nan,
+            "iterations_mean": float(np.mean(it)) if it.size else nan,
+            "iterations_max": float(np.max(it)) if it.size else nan,
+            "failures": int(self._failures),
+            "steps": int(self._steps),
+        }
+
+    def with_settings(self, **changes) -> MPCAgent:
+        """A new agent for the same env with some settings changed."""
+        return MPCAgent(self._env, replace(self.settings, **changes))
