@@ -303,6 +303,7 @@ class _Model:
             nlp = reference_nlp(problem, sym=sym)
             opts = {"ipopt": {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                               "ipopt.max_iter": int(settings.max_iter), "ipopt.tol": settings.tol,
+                              "ipopt.bound_relax_factor": 0.0,  # hard wheel limit, no relaxation
                               "error_on_fail": False},
                     "sqpmethod": {"qpsol": "qrqp", "print_time": False, "print_iteration": False,
                                   "print_header": False, "print_status": False, "error_on_fail": False,
