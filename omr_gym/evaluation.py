@@ -435,13 +435,17 @@ def run_episode(spec: AgentSpec, config: EvalConfig, seed: int | None = None, ke
             recorder.step(info["action"], reward, info, cfg.dt)
             if terminated or truncated:
                 break
+        metrics = recorder.metrics().as_dict()
         stats = {}
         if hasattr(agent, "stats"):
-            stats = {k: float(v) for k, v in dict(agent.stats()).items()
-                     if isinstance(v, (int, float, np.number)) and not isinstance(v, bool)}
+            # The agent's own numbers (solve times, failures); names the metrics already use
+            # (the MPC's "steps") are the same quantity and the metrics' value is kept.
+            stats = {k: (int(v) if isinstance(v, (int, np.integer)) else float(v))
+                     for k, v in dict(agent.stats()).items()
+                     if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) and k not in metrics}
         reason = "off path" if info.get("off_path") else "path end" if info.get("path_end") else None
         return {
-            "metrics": recorder.metrics().as_dict(),
+            "metrics": metrics,
             "stats": stats,
             "trace": recorder.trace() if keep_trace else None,
             "path": path if keep_trace else None,
