@@ -324,6 +324,12 @@ class OMRPathFollowVectorEnv(VectorEnv):
         return np.stack([self._x, self._y, self._theta, self._s], axis=-1)
 
     @property
+    def max_feasible_speed(self) -> np.ndarray:
+        """(N,) largest u_R in m/s that keeps every commanded wheel within q_max at the current
+        states (``info["max_feasible_speed"]`` of each sub-env)."""
+        return self._u_feasible.copy()
+
+    @property
     def elapsed_steps(self) -> np.ndarray:
         """Steps taken in each sub-env's current episode."""
         return self._steps.copy()

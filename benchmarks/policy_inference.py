@@ -1,0 +1,70 @@
+"""Time to choose one u_R: the trained policy against MPC15's solve, in one run.
+
+    python benchmarks/policy_inference.py [--model models/ppo_omr.zip] [--steps 1200]
+
+Both act along the same closed-loop episode from the paper's start (the MPC drives; the
+policy is timed on the very observations the env produced).  Policy: ``PolicyAgent.act``
+(NumPy forward pass of the SB3 network, guard included) per observation on CPU; for
+reference also SB3's own ``model.predict`` (torch).  MPC15: ``MPCAgent.stats()`` solve
+times.  Floor (issue 5): policy median at least 10x faster than MPC15's median solve.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import omr_gym  # noqa: F401  (registers the env)
+from agents.mpc import MPCAgent
+from agents.policy import PolicyAgent
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default="models/ppo_omr.zip", help="policy zip (default: models/ppo_omr.zip)")
+    parser.add_argument("--steps", type=int, default=1200, help="episode steps (default: 1200)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    agent = PolicyAgent.load(args.model)
+    env = gym.make("OMRPathFollow-v0", observation=agent.observation)
+    mpc = MPCAgent.from_env(env, horizon=15)
+    obs, info = env.reset(options={"scenario": "paper"})
+    mpc.reset()
+    samples = []
+    for _ in range(args.steps):
+        samples.append((obs, info))
+        obs, _, terminated, truncated, info = env.step(mpc.act(obs, info))
+        if terminated or truncated:
+            break
+    mpc_ms = mpc.stats()["solve_ms_median"]
+
+    def timed(fn) -> float:
+        times = []
+        for o, i in samples:
+            t0 = time.perf_counter()
+            fn(o, i)
+            times.append(time.perf_counter() - t0)
+        return 1e3 * statistics.median(times)
+
+    timed(agent.act)  # warm-up
+    policy_ms = timed(agent.act)
+    sb3_ms = timed(lambda o, i: agent.model.predict(o, deterministic=True))
+    print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
+          f"torch threads {torch.get_num_threads()}, {len(samples)} observations")
+    print(f"{'agent':44s} {'median ms per action':>22s} {'speed-up vs MPC15':>18s}")
+    rows = [("MPC15 solve (MPCAgent.stats)", mpc_ms), ("PolicyAgent.act (NumPy forward pass)", policy_ms),
+            ("SB3 model.predict (torch, for reference)", sb3_ms)]
+    for name, ms in rows:
+        print(f"{name:44s} {ms:22.4f} {mpc_ms / ms:18.1f}")
+    assert np.isfinite(policy_ms)
+
+
+if __name__ == "__main__":
+    main()
