@@ -168,7 +168,7 @@ def plot_comparison(runs: Mapping[str, tuple[Mapping[str, np.ndarray], Path]], q
     return fig
 
 
-def save_figure(fig, filename: str | os.PathLike, dpi: int = 80, colors: int = 64) -> None:
+def save_figure(fig, filename: str | os.PathLike, dpi: int = 80, colors: int = 256) -> None:
     """Save ``fig`` as a palette PNG through a temporary file and os.replace (no partial files).
 
     Line plots survive a ``colors``-entry adaptive palette unchanged to the eye, at about a
