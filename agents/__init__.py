@@ -3,4 +3,13 @@
 from agents.base import Agent
 from agents.constant import ConstantSpeedAgent, FeasibleSpeedAgent
 
-__all__ = ["Agent", "ConstantSpeedAgent", "FeasibleSpeedAgent"]
+__all__ = ["Agent", "ConstantSpeedAgent", "FeasibleSpeedAgent", "MPCAgent", "MPCSettings"]
+
+
+def __getattr__(name: str):
+    # The MPC imports CasADi and builds nothing at import, but is loaded only when asked for.
+    if name in ("MPCAgent", "MPCSettings"):
+        from agents import mpc
+
+        return getattr(mpc, name)
+    raise AttributeError(f"module 'agents' has no attribute {name!r}")

@@ -88,7 +88,8 @@ def main(argv=None) -> int:
     parser.add_argument("--tight-every", type=int, default=1,
                         help="also solve every k-th state with a tight ipopt (tol 1e-12, no bound relaxation); 0: skip")
     args = parser.parse_args(argv)
-    print(f"machine: {os.cpu_count()} cores, {cpu_model()}; casadi {ca.__version__}, numpy {np.__version__}")
+    print(f"machine: {os.cpu_count()} cores, {cpu_model()}, load average {os.getloadavg()[0]:.2f}; "
+          f"casadi {ca.__version__}, numpy {np.__version__}")
     worst_ratio, worst_rel = np.inf, 0.0
     for horizon in (int(h) for h in args.horizons.split(",")):
         env, agent, states, costs, t_mpc, build, saturated = run_mpc(horizon, args.steps, jit=not args.no_jit)
