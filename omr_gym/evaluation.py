@@ -683,7 +683,8 @@ def write_outputs(run: dict, config: EvalConfig, out_dir: str | os.PathLike, plo
           describe_setup(config), "", table]
     if config.notes:
         md += ["Notes:", "", *(f"- {n}" for n in config.notes), ""]
-    md += [f"Command: `{command}`" if command else "", f"Machine: {doc['machine']}; wall time {elapsed_s:.1f} s.", ""]
+    md += [f"Command: `{command}`" if command else "",
+           f"Machine: {doc['machine']}; set-up and rollouts took {elapsed_s:.1f} s.", ""]
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "results.json", doc)
     write_text_atomic(out / "table1.md", "\n".join(md))
