@@ -116,6 +116,7 @@ BAD_INPUTS = [
     (["--seeds", "-2"], "seeds must be a non-negative integer"),
     (["--horizon", "3,x"], "--horizon must be comma-separated positive integers"),
     (["--workers", "two"], "argument --workers: invalid int value"),
+    (["--agents", "PPO", "--models", "{tmp}/no-models"], "PPO unavailable"),
 ]
 
 
