@@ -16,6 +16,7 @@ evaluates in MX graphs.  No path uses finite differences of sampled points.
 from __future__ import annotations
 
 import math
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import NamedTuple
@@ -114,7 +115,15 @@ class FunctionOrientation(Orientation):
         self.dtheta_d_ds = dtheta_d_ds
 
     def __call__(self, s, phi, kappa, xp=NUMPY):
-        return self.theta_d(s) + 0.0 * s, self.dtheta_d_ds(s) + 0.0 * s
+        if xp.name != "casadi":
+            return self.theta_d(s) + 0.0 * s, self.dtheta_d_ds(s) + 0.0 * s
+        # NumPy ufuncs on CasADi symbols are the documented way to write these functions;
+        # CasADi 3.8 warns that it will change how it returns them, which does not apply
+        # to the scalar symbols used here.
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="(?s).*numpy function was called on a casadi value",
+                                    category=FutureWarning)
+            return self.theta_d(s) + 0.0 * s, self.dtheta_d_ds(s) + 0.0 * s
 
 
 def _as_orientation(orientation) -> Orientation:
