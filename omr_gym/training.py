@@ -48,7 +48,7 @@ DEMO_SEED, DAGGER_SEED, PPO_SEED = 100_000, 200_000, 300_000
 class Args:
     """Options of ``train.py`` (the defaults are the shipped model's run)."""
 
-    total_timesteps: int = 300_000
+    total_timesteps: int = 200_000
     """PPO environment steps (0: behaviour cloning only)"""
     num_envs: int = 16
     """sub-envs of the batched training env"""
@@ -281,7 +281,8 @@ def _callbacks(args: Args, run_dir: Path, reference: dict[str, float] | None, hi
             from tqdm import tqdm
 
             self.bar = tqdm(total=args.total_timesteps, initial=self.model.num_timesteps, desc="PPO",
-                            unit="step", disable=not args.progress, file=sys.stdout)
+                            unit="step", disable=not args.progress, file=sys.stdout,
+                            mininterval=0.1 if sys.stdout.isatty() else 10.0)
 
         def _on_step(self) -> bool:
             self.bar.update(self.model.num_timesteps - self.bar.n)
