@@ -19,12 +19,12 @@ over the whole step, for both integrators.
 from __future__ import annotations
 
 from collections.abc import Callable
-from enum import Enum
 from typing import NamedTuple
 
 import numpy as np
 
 from omr_gym.backend import NUMPY
+from omr_gym.choices import Choice
 from omr_gym.control_law import ControlGains, LawOutput, control_law, tracking_errors
 from omr_gym.paths import Path
 from omr_gym.robot import RobotParams, body_from_wheels
@@ -32,17 +32,9 @@ from omr_gym.robot import RobotParams, body_from_wheels
 __all__ = ["Integrator", "LawEvaluation", "StepOutput", "advance", "closed_loop_step", "evaluate_law"]
 
 
-class Integrator(str, Enum):
+class Integrator(Choice):
     EULER = "euler"  # paper preset
     EXACT = "exact"  # exact integration of the held body velocity
-
-    @classmethod
-    def parse(cls, value) -> Integrator:
-        try:
-            return cls(value.value if isinstance(value, Integrator) else value)
-        except ValueError:
-            valid = ", ".join(repr(s.value) for s in cls)
-            raise ValueError(f"unknown integrator {value!r}; valid choices: {valid}") from None
 
 
 class StepOutput(NamedTuple):

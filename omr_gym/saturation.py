@@ -26,30 +26,22 @@ kept (alpha, beta >= 0).  p = 0 gives rotation priority, p = 1 full translation 
 from __future__ import annotations
 
 import math
-from enum import Enum
 
 import numpy as np
 
+from omr_gym.choices import Choice
 from omr_gym.robot import RobotParams, wheels_to_body_matrix
 
 __all__ = ["Saturation", "clip", "none", "priority", "saturate", "scale"]
 
 
-class Saturation(str, Enum):
+class Saturation(Choice):
     """Named strategies; the value is the string accepted by the env."""
 
     NONE = "none"  # NC: no limit (reference only, violates q_max)
     CLIP = "clip"  # VC, Eq. 13: per-wheel clamp, what a motor driver does
     SCALE = "scale"  # VS, Algorithm 1: uniform scaling of all three wheels
     PRIORITY = "priority"  # TP, Section 4.4: translation keeps a minimum share
-
-    @classmethod
-    def parse(cls, value) -> Saturation:
-        try:
-            return cls(value.value if isinstance(value, Saturation) else value)
-        except ValueError:
-            valid = ", ".join(repr(s.value) for s in cls)
-            raise ValueError(f"unknown saturation {value!r}; valid choices: {valid}") from None
 
 
 def none(q: np.ndarray, q_max: float) -> np.ndarray:

@@ -1,0 +1,19 @@
+"""Named options given as strings (``saturation="clip"``, ``integrator="euler"``)."""
+
+from __future__ import annotations
+
+from enum import Enum
+
+__all__ = ["Choice"]
+
+
+class Choice(str, Enum):
+    """A string-valued enum whose :meth:`parse` names the valid choices on a bad value."""
+
+    @classmethod
+    def parse(cls, value):
+        try:
+            return cls(value.value if isinstance(value, cls) else value)
+        except ValueError:
+            valid = ", ".join(repr(c.value) for c in cls)
+            raise ValueError(f"unknown {cls.__name__.lower()} {value!r}; valid choices: {valid}") from None
