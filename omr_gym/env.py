@@ -225,12 +225,12 @@ class OMRPathFollowEnv(gym.Env):
             x, y, theta, s, u_R, law, cfg.robot, cfg.dt, cfg.integrator,
             self._saturate if over else None, MATH)
         q_cmd = np.array(q_cmd)
-        q_app = np.array([float(q) for q in q_app])
+        q_app = np.array(q_app, dtype=float)
 
         self._state = (float(nx), float(ny), float(nth), float(ns))
         self._evaluate()
         info = self._state_info()
-        u, v, omega = (float(b) for b in body)
+        u, v, omega = body
         info.update(
             wheel_speeds_commanded=q_cmd,
             wheel_speeds_applied=q_app,
