@@ -36,12 +36,18 @@ class Task:
 @dataclass
 class Demonstrations:
     """Samples (observation, expert u_R in m/s) with each sample's discounted return-to-go
-    (``returns``, NaN where the episode ended too soon to estimate it)."""
+    (``returns``, NaN where the episode ended too soon to estimate it) and the largest
+    feasible u_R at its state (``limits``, ``info["max_feasible_speed"]``, m/s)."""
 
     observations: np.ndarray  # (M, n) float32
     actions: np.ndarray  # (M,) float64, the expert's u_R
     returns: np.ndarray  # (M,) float64
     episode_costs: np.ndarray  # (episodes,) sum of -reward of the driving agent
+    limits: np.ndarray | None = None  # (M,) float64, largest feasible u_R (inf: none known)
+
+    def limit_array(self) -> np.ndarray:
+        """``limits``, or +inf everywhere when they were not recorded."""
+        return np.full(len(self), np.inf) if self.limits is None else self.limits
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -53,6 +59,7 @@ class Demonstrations:
             np.concatenate([p.actions for p in parts]),
             np.concatenate([p.returns for p in parts]),
             np.concatenate([p.episode_costs for p in parts]),
+            np.concatenate([p.limit_array() for p in parts]),
         )
 
 
@@ -95,7 +102,7 @@ def _worker_setup() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _rollout(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def _rollout(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]:
     task, expert_name, observation, env_kwargs, learner, guard, gamma, return_horizon = args
     from agents.policy import forward
 
@@ -108,11 +115,12 @@ def _rollout(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     env, expert = _CACHE[key]
     obs, info = env.reset(seed=task.seed)
     expert.reset()
-    observations, labels, rewards = [], [], []
+    observations, labels, rewards, limits = [], [], [], []
     for _ in range(task.steps):
         u_expert = float(expert.act(obs, info))
         observations.append(obs)
         labels.append(u_expert)
+        limits.append(float(info["max_feasible_speed"]))
         u = u_expert
         if learner is not None:
             u = min(max(float(forward(learner, np.asarray(obs, dtype=float))[0]), 0.0),
@@ -131,7 +139,8 @@ def _rollout(args) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         returns[k] = acc
     if not terminated:  # cut-off episode: the tail's return-to-go is not known
         returns[max(len(r) - return_horizon, 0):] = np.nan
-    return np.asarray(observations, dtype=np.float32), np.asarray(labels), returns, float(-r.sum())
+    return (np.asarray(observations, dtype=np.float32), np.asarray(labels), returns, float(-r.sum()),
+            np.asarray(limits))
 
 
 def collect(
@@ -163,6 +172,7 @@ def collect(
         np.concatenate([r[1] for r in results]),
         np.concatenate([r[2] for r in results]),
         np.array([r[3] for r in results]),
+        np.concatenate([r[4] for r in results]),
     )
 
 
@@ -175,17 +185,31 @@ def fit_policy(
     value_weight: float = 0.5,
     seed: int = 0,
     log=None,
+    label_margin: float = 0.0,
+    limit_weight: float = 0.0,
 ) -> list[float]:
     """Fit ``policy``'s mean action to the expert's u_R by MSE (Adam); returns the action
     loss per epoch (m^2/s^2).  With ``value_weight`` > 0 the value head is fitted to the
-    known discounted returns too, so that PPO starts with a critic for this policy."""
+    known discounted returns too, so that PPO starts with a critic for this policy.
+
+    Wheel limit: the labels are ``min(u_expert, (1 - label_margin) * limit)`` with ``limit``
+    the sample's largest feasible u_R (``data.limits``), so that the fit's error lands
+    inside the limit rather than half of it over where the expert rides the limit; and
+    ``limit_weight`` > 0 adds ``limit_weight * mean(max(0, mean_action - limit)^2)``, a
+    one-sided penalty on predictions over the limit itself.
+    """
     import torch
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     device = policy.device
     obs = torch.as_tensor(data.observations, dtype=torch.float32, device=device)
-    act = torch.as_tensor(data.actions, dtype=torch.float32, device=device).reshape(-1, 1)
+    if not 0.0 <= label_margin < 1.0:
+        raise ValueError(f"label_margin must be in [0, 1), got {label_margin!r}")
+    limits = data.limit_array()
+    labels = np.minimum(data.actions, (1.0 - label_margin) * limits)
+    act = torch.as_tensor(labels, dtype=torch.float32, device=device).reshape(-1, 1)
+    lim = torch.as_tensor(np.minimum(limits, 1e6), dtype=torch.float32, device=device).reshape(-1, 1)
     ret = torch.as_tensor(np.nan_to_num(data.returns), dtype=torch.float32, device=device).reshape(-1, 1)
     has_ret = torch.as_tensor(np.isfinite(data.returns), device=device).reshape(-1, 1)
     params = [p for name, p in policy.named_parameters() if name != "log_std"]
@@ -204,6 +228,8 @@ def fit_policy(
             mean = policy.action_net(latent_pi)
             loss = torch.mean((mean - act[idx]) ** 2)
             total += float(loss.detach()) * len(idx)
+            if limit_weight > 0:
+                loss = loss + limit_weight * torch.mean(torch.relu(mean - lim[idx]) ** 2)
             if value_weight > 0:
                 mask = has_ret[idx]
                 if bool(mask.any()):
