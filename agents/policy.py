@@ -10,10 +10,12 @@ forward pass runs in NumPy on weights copied out of the torch policy (the same M
 agree to float32 round-off), because a torch call costs far more than the network itself
 for one observation.
 
-The guard (on by default when the model was trained with it): u_R = min(action, largest
+The guard (on by default when the model's metadata says so): u_R = min(action, largest
 feasible u_R at the current state), the closed form of ``info["max_feasible_speed"]``.
-The MPC expert applies the same last guard to its own solution, and the policy is trained
-with it in the loop; ``guard=False`` gives the raw network.
+The MPC expert applies the same last guard to its own solution.  ``guard=False`` gives the
+raw network, which is trained to respect the wheel limit by itself (labels kept a margin
+inside it, ``omr_gym.training``), so that the guard is a safety net and not what meets the
+limit.
 """
 
 from __future__ import annotations

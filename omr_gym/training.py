@@ -6,6 +6,10 @@ Pipeline (each stage optional): MPC demonstrations over random starts on the cho
 (the MPC labels the states the cloned policy visits) -> PPO on the batched env
 (:class:`~omr_gym.vector_env.OMRPathFollowVectorEnv` through SB3's ``VecEnv`` adapter).
 
+Wheel limit: the cloning labels are ``min(u_expert, (1 - label_margin) * max_feasible_speed)``
+so that the raw network, not only the wheel-limit guard, keeps every wheel within q_max
+where the MPC rides the limit; PPO trains on the truthful env (no guard, by default).
+
 A run directory ``runs/<env>__<algo>__s<seed>__<time>`` holds ``args.json``, the BC model
 ``bc_omr.zip``, the final ``ppo_omr.zip``, ``checkpoints/``, the TensorBoard log ``tb/``
 and ``evaluations.json`` (the deterministic policy against MPC15 on the paper scenario,
@@ -48,7 +52,7 @@ DEMO_SEED, DAGGER_SEED, PPO_SEED = 100_000, 200_000, 300_000
 class Args:
     """Options of ``train.py`` (the defaults are the shipped model's run)."""
 
-    total_timesteps: int = 200_000
+    total_timesteps: int = 100_000
     """PPO environment steps (0: behaviour cloning only)"""
     num_envs: int = 16
     """sub-envs of the batched training env"""
@@ -64,8 +68,13 @@ class Args:
     """expert demonstration episodes (0: PPO from scratch)"""
     bc_steps: int = 600
     """steps per demonstration episode"""
-    bc_epochs: int = 40
+    bc_epochs: int = 80
     """epochs of the supervised fit (each round)"""
+    label_margin: float = 0.02
+    """BC/DAgger labels min(expert u_R, (1 - label_margin) * largest feasible u_R): the fit's error
+    then lands inside the wheel limit where the expert rides it (0: the expert's own u_R)"""
+    limit_weight: float = 100.0
+    """weight of a one-sided BC penalty max(0, u_R - largest feasible u_R)^2 on the network's output"""
     dagger_rounds: int = 2
     """DAgger rounds after the first fit (the expert labels the learner's states)"""
     dagger_episodes: int = 60
@@ -73,8 +82,12 @@ class Args:
     workers: int = 2
     """processes for demonstrations and DAgger"""
     guard: bool = True
-    """clamp u_R to the closed-form largest feasible speed (as the MPC's last guard does)"""
-    learning_rate: float = 2e-5
+    """the shipped policy clamps u_R to the closed-form largest feasible speed (as the MPC's last guard
+    does); DAgger's learner drives through it"""
+    ppo_guard: bool = False
+    """apply the guard inside PPO's training env too (off: PPO feels its own over-limit actions
+    through the env's clip saturation and wheel_penalty)"""
+    learning_rate: float = 5e-6
     """PPO learning rate (low, so that PPO refines the cloned policy instead of replacing it)"""
     n_steps: int = 256
     """PPO rollout length per sub-env"""
@@ -86,13 +99,15 @@ class Args:
     """PPO clip range"""
     gamma: float = 0.99
     """discount"""
-    log_std_init: float = -4.0
-    """initial log standard deviation of the Gaussian policy (std 0.018 m/s)"""
+    log_std_init: float = -5.0
+    """initial log standard deviation of the Gaussian policy (-5: std 0.0067 m/s)"""
     net_arch: tuple[int, ...] = (64, 64)
-    """hidden layers of the policy and of the value network (tanh)"""
-    wheel_penalty: float = 0.0
-    """training-only wheel_penalty of the env (the evaluation uses the default env)"""
-    eval_freq: int = 50_000
+    """hidden layers of the policy and of the value network"""
+    activation: str = "relu"
+    """activation of the hidden layers: relu (fits the kink of min(u_R, limit) closely) or tanh"""
+    wheel_penalty: float = 100.0
+    """training-only wheel_penalty of the env, felt by PPO (the evaluation uses the default env, w = 0)"""
+    eval_freq: int = 25_000
     """PPO steps between evaluations against MPC15 on the paper scenario"""
     checkpoint_freq: int = 100_000
     """PPO steps between checkpoints"""
@@ -112,6 +127,13 @@ class Args:
             raise ValueError(f"paths must be one of {sorted(PATH_DISTRIBUTIONS)}, got {self.paths!r}")
         if self.expert not in ("mpc15", "mpc3", "feasible"):
             raise ValueError(f"expert must be mpc15, mpc3 or feasible, got {self.expert!r}")
+        if self.activation not in ("relu", "tanh"):
+            raise ValueError(f"activation must be 'relu' or 'tanh', got {self.activation!r}")
+        if not 0.0 <= self.label_margin < 1.0:
+            raise ValueError(f"label_margin must be in [0, 1), got {self.label_margin!r}")
+        for name in ("limit_weight", "wheel_penalty"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("total_timesteps", "bc_episodes", "dagger_rounds", "dagger_episodes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -174,20 +196,33 @@ def run_episode(env, agent, seed: int | None = None, options: dict | None = None
 
 
 def evaluate_policy_vs_mpc(agent, paths=("eight", "circle", "random"), seeds=range(20), horizon: int = 15,
-                           observation: str = "extended", workers: int = 1) -> dict[str, dict[str, float]]:
+                           observation: str = "extended", workers: int = 1,
+                           unguarded: bool = True) -> dict[str, dict[str, float]]:
     """Generalisation: mean episode cost, travel and saturated fraction of ``agent`` and of
-    MPC``horizon`` over ``reset(seed=i)`` starts on each path (1200 steps, clip)."""
+    MPC``horizon`` over ``reset(seed=i)`` starts on each path (1200 steps, clip).
+
+    With ``unguarded`` and an agent that acts through the wheel-limit guard (a
+    :class:`agents.policy.PolicyAgent` with ``guard``), the raw network is evaluated on the
+    same starts too (keys ``unguarded_*``)."""
+    import copy
+
     import gymnasium as gym
 
     from agents.mpc import MPCAgent
 
+    agents = {"policy": agent}
+    if unguarded and getattr(agent, "guard", False):
+        raw = copy.copy(agent)
+        raw.guard = False
+        agents["unguarded"] = raw
     results: dict[str, dict[str, float]] = {}
     for path in paths:
         env = gym.make(ENV_ID, path=path, observation=observation)
         mpc = MPCAgent.from_env(env, horizon=horizon, jit=path != "random")
-        rows = {"policy": [], "mpc": []}
+        rows = {who: [] for who in [*agents, "mpc"]}
         for seed in seeds:
-            rows["policy"].append(run_episode(env, agent, seed=seed))
+            for who, a in agents.items():
+                rows[who].append(run_episode(env, a, seed=seed))
             rows["mpc"].append(run_episode(env, mpc, seed=seed))
         summary = {}
         for who, eps in rows.items():
@@ -197,6 +232,8 @@ def evaluate_policy_vs_mpc(agent, paths=("eight", "circle", "random"), seeds=ran
             summary[f"{who}_saturated_fraction"] = sum(e["saturated"] for e in eps) / steps
             summary[f"{who}_terminated"] = sum(e["terminated"] for e in eps)
         summary["cost_ratio"] = summary["policy_cost"] / summary["mpc_cost"]
+        if "unguarded" in agents:
+            summary["unguarded_cost_ratio"] = summary["unguarded_cost"] / summary["mpc_cost"]
         results[path] = summary
     return results
 
@@ -210,10 +247,16 @@ def _mpc_reference(observation: str, horizon: int = 15) -> dict[str, float]:
     return paper_episode(MPCAgent.from_env(env, horizon=horizon), observation)
 
 
-def _policy_agent(model, args: Args):
+def _policy_agent(model, args: Args, guard: bool | None = None):
     from agents.policy import PolicyAgent
 
-    return PolicyAgent(model, args.observation, args.guard)
+    return PolicyAgent(model, args.observation, args.guard if guard is None else guard)
+
+
+def _paper_line(result: dict[str, float], reference: dict[str, float] | None) -> str:
+    ratio = f", {result['cost'] / reference['cost']:.4f} x MPC15" if reference else ""
+    return (f"cost {result['cost']:.4f}{ratio}, travel {result['travel']:.4f} m, "
+            f"{result['saturated']} saturated steps")
 
 
 def _make_vec_env(args: Args):
@@ -241,7 +284,7 @@ def _make_vec_env(args: Args):
         def step_wait(self):
             return self.venv.step_wait()
 
-    if args.guard:
+    if args.ppo_guard:
         env = Guard(env)
     return VecMonitor(env, info_keywords=())
 
@@ -265,14 +308,19 @@ def _callbacks(args: Args, run_dir: Path, reference: dict[str, float] | None, hi
 
         def evaluate(self):
             result = paper_episode(_policy_agent(self.model, args), args.observation)
-            entry = {"timesteps": int(self.num_timesteps), **result}
+            raw = paper_episode(_policy_agent(self.model, args, guard=False), args.observation)
+            entry = {"timesteps": int(self.num_timesteps), **result,
+                     "unguarded": {k: raw[k] for k in ("cost", "travel", "saturated")}}
             self.logger.record("eval/paper_cost", result["cost"])
             self.logger.record("eval/paper_saturated_steps", result["saturated"])
+            self.logger.record("eval/paper_saturated_steps_unguarded", raw["saturated"])
             if reference is not None:
                 entry["cost_ratio_mpc15"] = result["cost"] / reference["cost"]
                 entry["travel_ratio_mpc15"] = result["travel"] / reference["travel"]
+                entry["unguarded"]["cost_ratio_mpc15"] = raw["cost"] / reference["cost"]
                 self.logger.record("eval/cost_ratio_mpc15", entry["cost_ratio_mpc15"])
                 self.logger.record("eval/travel_ratio_mpc15", entry["travel_ratio_mpc15"])
+                self.logger.record("eval/cost_ratio_mpc15_unguarded", entry["unguarded"]["cost_ratio_mpc15"])
             history.append(entry)
             (run_dir / "evaluations.json").write_text(json.dumps(history, indent=2))
 
@@ -322,7 +370,8 @@ def behaviour_cloning(model, args: Args, run_dir: Path) -> dict[str, Any]:
          f"{time.perf_counter() - t0:.1f} s")
     record["demonstrations"] = {"episodes": len(tasks), "samples": len(data),
                                 "seconds": time.perf_counter() - t0}
-    losses = fit_policy(model.policy, data, epochs=args.bc_epochs, seed=args.seed)
+    fit = {"label_margin": args.label_margin, "limit_weight": args.limit_weight}
+    losses = fit_policy(model.policy, data, epochs=args.bc_epochs, seed=args.seed, **fit)
     _say(f"BC fit: MSE {losses[0]:.3e} -> {losses[-1]:.3e} (m/s)^2")
     record["bc_loss"] = [losses[0], losses[-1]]
     for r in range(args.dagger_rounds):
@@ -334,7 +383,7 @@ def behaviour_cloning(model, args: Args, run_dir: Path) -> dict[str, Any]:
         data = Demonstrations.concatenate([data, new])
         # DAgger's learner returns are those of the learner, not the expert: no value targets.
         data.returns[-len(new):] = np.nan
-        losses = fit_policy(model.policy, data, epochs=args.bc_epochs, seed=args.seed + r + 1)
+        losses = fit_policy(model.policy, data, epochs=args.bc_epochs, seed=args.seed + r + 1, **fit)
         _say(f"DAgger round {r + 1}: learner episode cost {new.episode_costs.mean():.3f} (mean), "
              f"{len(data)} samples, MSE {losses[-1]:.3e}, {time.perf_counter() - t0:.1f} s")
         record[f"dagger_{r + 1}"] = {"learner_cost": float(new.episode_costs.mean()), "mse": losses[-1]}
@@ -353,6 +402,10 @@ def train(args: Args) -> Path:
         run_dir = checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
         saved = json.loads((run_dir / "args.json").read_text())
         total = args.total_timesteps
+        # Runs saved before an option existed ran as its legacy value.
+        legacy = {"ppo_guard": saved.get("guard", True), "activation": "tanh", "label_margin": 0.0,
+                  "limit_weight": 0.0}
+        saved = {**legacy, **saved}
         args = Args(**{k: (tuple(v) if k == "net_arch" else v) for k, v in saved.items()})
         args.total_timesteps, args.resume = max(total, args.total_timesteps), str(checkpoint)
     else:
@@ -369,6 +422,7 @@ def train(args: Args) -> Path:
             history = json.loads((run_dir / "evaluations.json").read_text())
     else:
         policy_kwargs = {"log_std_init": args.log_std_init,
+                         "activation_fn": {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}[args.activation],
                          "net_arch": {"pi": list(args.net_arch), "vf": list(args.net_arch)}}
         model = PPO("MlpPolicy", env, learning_rate=args.learning_rate, n_steps=args.n_steps,
                     batch_size=args.batch_size, n_epochs=args.n_epochs, clip_range=args.clip_range,
@@ -386,9 +440,9 @@ def train(args: Args) -> Path:
         _say("agents.mpc not available: evaluations without the MPC reference")
     if args.bc_episodes > 0 and not args.resume:
         bc = paper_episode(_policy_agent(model, args), args.observation)
-        ratio = f", {bc['cost'] / reference['cost']:.4f} x MPC15" if reference else ""
-        _say(f"BC policy on the paper scenario: cost {bc['cost']:.4f}{ratio}, travel {bc['travel']:.4f} m, "
-             f"{bc['saturated']} saturated steps")
+        raw = paper_episode(_policy_agent(model, args, guard=False), args.observation)
+        _say(f"BC policy on the paper scenario: {_paper_line(bc, reference)}; "
+             f"without the guard: {_paper_line(raw, reference)}")
     remaining = args.total_timesteps - model.num_timesteps
     interrupted = False
     if remaining > 0:
@@ -405,9 +459,9 @@ def train(args: Args) -> Path:
         final = save_model(model, run_dir / "ppo_omr.zip", args.observation, args.guard, stage="ppo",
                            timesteps=int(model.num_timesteps), args=dataclasses.asdict(args))
         result = paper_episode(_policy_agent(model, args), args.observation)
-        ratio = f", {result['cost'] / reference['cost']:.4f} x MPC15" if reference else ""
-        _say(f"final policy {final}: paper cost {result['cost']:.4f}{ratio}, travel {result['travel']:.4f} m, "
-             f"{result['saturated']} saturated steps")
+        raw = paper_episode(_policy_agent(model, args, guard=False), args.observation)
+        _say(f"final policy {final}: paper {_paper_line(result, reference)}; "
+             f"without the guard: {_paper_line(raw, reference)}")
     elapsed = time.perf_counter() - start
     (run_dir / "wall_time.txt").write_text(f"{elapsed:.1f}\n")
     _say(f"elapsed wall time: {elapsed:.1f} s ({elapsed / 60:.1f} min)")
