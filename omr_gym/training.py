@@ -70,7 +70,7 @@ class Args:
     """steps per demonstration episode"""
     bc_epochs: int = 80
     """epochs of the supervised fit (each round)"""
-    label_margin: float = 0.02
+    label_margin: float = 0.015
     """BC/DAgger labels min(expert u_R, (1 - label_margin) * largest feasible u_R): the fit's error
     then lands inside the wheel limit where the expert rides it (0: the expert's own u_R)"""
     limit_weight: float = 100.0

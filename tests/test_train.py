@@ -106,15 +106,63 @@ def test_behaviour_cloning_reduces_the_loss_on_the_demonstrations():
     assert after < 0.1 * before
 
 
+def test_demonstrations_record_the_limit_and_the_label_margin_keeps_the_fit_inside_it():
+    from stable_baselines3 import PPO
+
+    from agents.bc import Task, collect, fit_policy
+
+    data = collect([Task("eight", 100_000 + k, 150) for k in range(8)], expert="feasible",
+                   observation="extended", workers=1)
+    # The extended observation's last entry is the largest feasible u_R over u_ref = 0.2 m/s.
+    np.testing.assert_allclose(data.limits, 0.2 * data.observations[:, -1].astype(float), rtol=1e-6)
+    assert np.all(data.actions <= data.limits)
+    at_limit = data.actions >= data.limits * (1 - 1e-9)
+    assert 40 <= at_limit.sum() < len(data)  # the transients from the random starts ride the limit
+
+    def fitted(margin):
+        import torch
+
+        env = gym.make("OMRPathFollow-v0", observation="extended")
+        model = PPO("MlpPolicy", env, seed=0, device="cpu",
+                    policy_kwargs={"net_arch": [64, 64], "activation_fn": torch.nn.ReLU})
+        fit_policy(model.policy, data, epochs=60, batch_size=64, seed=0, label_margin=margin, value_weight=0.0)
+        agent = PolicyAgent(model, "extended", guard=False)
+        return np.array([agent.action(o) for o in data.observations]) / data.limits
+
+    # Plain labels: the fit rides the limit and about half of those samples land over it.
+    plain = fitted(0.0)[at_limit]
+    assert 0.98 < np.median(plain) < 1.02 and np.mean(plain > 1.0) > 0.2
+    # A 10 % margin: the fit sits about 10 % inside the limit, (almost) never over it.
+    margined = fitted(0.1)[at_limit]
+    assert 0.87 < np.median(margined) < 0.93 and np.mean(margined > 1.0) < 0.05
+    with pytest.raises(ValueError, match="label_margin"):
+        fit_policy(PPO("MlpPolicy", gym.make("OMRPathFollow-v0", observation="extended")).policy, data,
+                   epochs=1, label_margin=1.0)
+
+
+def test_args_validate_the_new_options():
+    from omr_gym.training import Args, parse_args
+
+    args = parse_args(["--label-margin", "0.03", "--activation", "tanh", "--ppo-guard", "--limit-weight", "2"])
+    assert (args.label_margin, args.activation, args.ppo_guard, args.limit_weight) == (0.03, "tanh", True, 2.0)
+    args.validate()
+    for bad in ({"activation": "gelu"}, {"label_margin": -0.1}, {"label_margin": 1.0}, {"limit_weight": -1.0}):
+        with pytest.raises(ValueError):
+            Args(**bad).validate()
+
+
 @pytest.mark.skipif(not SHIPPED.is_file(), reason="models/ppo_omr.zip is not there")
 def test_shipped_model_against_mpc15_on_the_paper_scenario():
     pytest.importorskip("agents.mpc")
     from omr_gym.training import _mpc_reference, paper_episode
 
     agent = PolicyAgent.load(SHIPPED)
-    policy = paper_episode(agent, agent.observation)
+    assert agent.guard
     mpc = _mpc_reference(agent.observation)
-    assert policy["steps"] == 1200 and not policy["terminated"]
-    assert policy["cost"] <= 1.02 * mpc["cost"]
-    assert policy["travel"] >= 0.97 * mpc["travel"]
-    assert policy["saturated"] <= 0.01 * policy["steps"]
+    # With the guard (as shipped) and without it: the raw network must respect the wheel limit itself.
+    for guard in (True, False):
+        policy = paper_episode(PolicyAgent.load(SHIPPED, guard=guard), agent.observation)
+        assert policy["steps"] == 1200 and not policy["terminated"]
+        assert policy["cost"] <= 1.02 * mpc["cost"], (guard, policy)
+        assert policy["travel"] >= 0.97 * mpc["travel"], (guard, policy)
+        assert policy["saturated"] <= 0.01 * policy["steps"], (guard, policy)
