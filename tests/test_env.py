@@ -42,6 +42,7 @@ def test_gymnasium_env_checker(kwargs):
     assert [str(w.message) for w in caught] == []
 
 
+@pytest.mark.filterwarnings("ignore:render_mode='human' without a display")  # headless machine: expected
 def test_gymnasium_env_checker_with_rendering():
     check_env(gym.make(ENV_ID, render_mode="rgb_array").unwrapped)
 
@@ -257,6 +258,7 @@ def test_bad_actions_raise_and_leave_the_state_unchanged(action, match):
         ({"path": np.zeros((3, 2))}, "at least 4"),
     ],
 )
+@pytest.mark.filterwarnings("ignore:.*not in the possible render_modes")  # gym.make warns, then we raise
 def test_bad_constructor_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gym.make(ENV_ID, **kwargs)

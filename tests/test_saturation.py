@@ -35,7 +35,8 @@ def test_feasible_wheel_speeds_pass_unchanged(q, share, strategy):
 def test_scale_preserves_direction_of_body_velocity(q):
     applied = scale(q, Q)
     b, a = np.array(body_from_wheels(*q, ROBOT)), np.array(body_from_wheels(*applied, ROBOT))
-    factor = min(1.0, Q / np.max(np.abs(q))) if np.any(q) else 1.0
+    peak = np.max(np.abs(q))
+    factor = Q / peak if peak > Q else 1.0
     assert_allclose(a, factor * b, atol=1e-12)
     if np.linalg.norm(b) > 1e-9:
         cos = a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
@@ -51,10 +52,12 @@ def test_priority_keeps_translation_direction_and_rotation_sign(q, share):
     qr, ar = L * (q @ row), L * (applied @ row)
     qt, at = q - qr, applied - ar
     assert ar * qr >= -1e-15 and abs(ar) <= abs(qr) + 1e-12
-    # applied translation is alpha q_t with alpha in [0, 1]
-    alpha = (at @ qt) / max(qt @ qt, 1e-300)
-    assert -1e-12 <= alpha <= 1 + 1e-12
-    assert_allclose(at, alpha * qt, atol=1e-12)
+    # applied translation is alpha q_t with alpha in [0, 1] (a translation at round-off
+    # level, as in a pure rotation, has no direction to keep)
+    if np.max(np.abs(qt)) > 1e-9:
+        alpha = (at @ qt) / (qt @ qt)
+        assert -1e-9 <= alpha <= 1 + 1e-9
+        assert_allclose(at, alpha * qt, atol=1e-12)
     # the guaranteed share: translation keeps at least min(|q_t|, p q_max) of its peak
     if np.max(np.abs(q)) > Q:
         assert np.max(np.abs(at)) >= min(np.max(np.abs(qt)), share * Q) - 1e-12
