@@ -195,12 +195,14 @@ class OMRPathFollowEnv(gym.Env):
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        options = check_reset_options(options)  # first: a bad option changes nothing
         super().reset(seed=seed)
-        options = check_reset_options(options)
         if self._random_path:
             self.path = self._make_path("random", rng=self.np_random)
         self._state = initial_state(self.path, self.np_random, options)
         self._s_start = self._state[3]
+        if self._renderer is not None:
+            self._renderer.new_episode()
         self._evaluate()
         info = self._state_info()
         info["path"] = self.path
@@ -384,11 +386,26 @@ def make_env_path(spec, theta_d, rng) -> Path:
 
 
 def check_reset_options(options: dict | None) -> dict:
-    """A copy of the reset options; unknown keys raise ``ValueError``."""
+    """A validated copy of the reset options, with ``"pose"`` as a float tuple and ``"s"``
+    as a float.  Every bad option raises ``ValueError`` here, before a reset changes anything
+    (generator, path or state)."""
     options = {} if options is None else dict(options)
     unknown = set(options) - set(RESET_OPTIONS)
     if unknown:
         raise ValueError(f"unknown reset options {sorted(unknown)}; valid keys: {RESET_OPTIONS}")
+    scenario = options.get("scenario")
+    if scenario is not None and scenario not in SCENARIOS and scenario != "random":
+        raise ValueError(f"unknown scenario {scenario!r}; valid choices: {[*SCENARIOS, 'random']}")
+    if "s" in options:
+        options["s"] = _finite_scalar("s", options["s"])
+    if "pose" in options:
+        try:
+            p = np.asarray(options["pose"], dtype=float)
+        except (TypeError, ValueError):
+            p = np.array([np.nan])
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"options['pose'] must be three finite numbers (x, y, theta), got {options['pose']!r}")
+        options["pose"] = tuple(float(v) for v in p)
     return options
 
 
@@ -399,10 +416,6 @@ def initial_state(path: Path, rng: np.random.Generator, options: dict) -> tuple[
     docstring, "Starting State"); ``"pose"`` and ``"s"`` override either.
     """
     scenario = options.get("scenario")
-    if scenario is not None and scenario not in SCENARIOS and scenario != "random":
-        raise ValueError(
-            f"unknown scenario {scenario!r}; valid choices: {[*SCENARIOS, 'random']}"
-        )
     if scenario in SCENARIOS:
         sc = SCENARIOS[scenario]
         s0 = sc.s0
@@ -417,12 +430,9 @@ def initial_state(path: Path, rng: np.random.Generator, options: dict) -> tuple[
         pose = (float(f.x) + c * ex - sn * ey, float(f.y) + sn * ex + c * ey,
                 float(f.theta_d) + et)
     if "s" in options:
-        s0 = _finite_scalar("s", options["s"])
+        s0 = options["s"]
     if "pose" in options:
-        p = np.asarray(options["pose"], dtype=float)
-        if p.shape != (3,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"options['pose'] must be three finite numbers (x, y, theta), got {options['pose']!r}")
-        pose = tuple(float(v) for v in p)
+        pose = options["pose"]
     return float(pose[0]), float(pose[1]), float(pose[2]), float(s0)
 
 

@@ -174,6 +174,11 @@ class Renderer:
         self._drawn_path = self.path
         self._trail_xy = []
 
+    def new_episode(self) -> None:
+        """Forget the trail of the previous episode (the env calls this on reset)."""
+        self._trail_xy = []
+        self._last_s = None
+
     def draw(self, state, frame: PathFrame) -> np.ndarray:
         """Frame (H, W, 3) uint8 of robot state (x, y, theta, s) and virtual vehicle ``frame``."""
         x, y, theta, s = (float(v) for v in state)

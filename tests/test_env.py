@@ -324,3 +324,30 @@ def test_property_applied_wheels_within_limit_from_any_state(saturation, s, dx, 
             assert_allclose(info["wheel_speeds_applied"], info["wheel_speeds_commanded"], rtol=0, atol=0)
         if terminated:
             break
+
+
+@pytest.mark.parametrize("options", [{"pose": (1.0, 2.0)}, {"s": float("nan")}, {"scenario": "mars"}, {"start": 0}])
+def test_bad_reset_options_change_nothing(options):
+    env = gym.make(ENV_ID, path="random")
+    env.reset(seed=3)
+    env.step(np.array([0.2], np.float32))
+    path, state = env.unwrapped.path, env.unwrapped.state
+    draw = env.unwrapped.np_random.bit_generator.state
+    with pytest.raises(ValueError):
+        env.reset(seed=9, options=options)
+    assert env.unwrapped.path is path and env.unwrapped.state == state
+    assert env.unwrapped.np_random.bit_generator.state == draw
+
+
+def test_render_trail_starts_afresh_on_reset():
+    """Also when the new episode starts further along the path than the old one ended."""
+    start = {"pose": (1.0, 0.5, 0.0), "s": 5.0}
+    fresh = gym.make(ENV_ID, render_mode="rgb_array")
+    fresh.reset(options=start)
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    env.reset(options={"scenario": "paper"})
+    for _ in range(40):
+        env.step(np.array([0.3], np.float32))
+        env.render()
+    env.reset(options=start)
+    assert_allclose(env.render(), fresh.render())
