@@ -52,7 +52,7 @@ import casadi as ca
 import numpy as np
 
 from omr_gym.backend import casadi_ops
-from omr_gym.dynamics import advance, closed_loop_step, evaluate_law
+from omr_gym.dynamics import advance, evaluate_law
 
 __all__ = ["MPC_PRESETS", "MPCAgent", "MPCSettings", "MPCSolution", "reference_nlp"]
 
@@ -225,7 +225,7 @@ def _horizon_expressions(problem: _Problem, sym):
 
 
 def reference_nlp(problem_or_env, horizon: int | None = None, sym=ca.MX) -> dict:
-    """The same NLP written plainly (one :func:`closed_loop_step` per step), for ``nlpsol``.
+    """The same NLP written plainly (the law and one advance per predicted state), for ``nlpsol``.
 
     ``problem_or_env`` is an env (uses its config, path and the paper's cost) or an internal
     problem.  Returns ``{"x": u (N,), "p": (x, y, theta, s), "f": cost, "g": wheel speeds (3N,)}``
@@ -239,11 +239,11 @@ def reference_nlp(problem_or_env, horizon: int | None = None, sym=ca.MX) -> dict
     u, p = sym.sym("u", N), sym.sym("p", 4)
     x, y, theta, s = p[0], p[1], p[2], p[3]
     cost, wheels = 0, []
-    for k in range(N):
-        out = closed_loop_step(x, y, theta, s, u[k], problem.path, cfg.robot, cfg.gains, cfg.dt,
-                               cfg.integrator, None, xp)
-        wheels += list(out.wheels_commanded)
-        x, y, theta, s = out.x, out.y, out.theta, out.s
+    ev = evaluate_law(x, y, theta, s, problem.path, cfg.robot, cfg.gains, xp)
+    for k in range(N):  # the law once per predicted state: for the wheels here and the cost below
+        x, y, theta, s, commanded, _, _ = advance(x, y, theta, s, u[k], ev.law, cfg.robot, cfg.dt,
+                                                  cfg.integrator, None, xp)
+        wheels += list(commanded)
         ev = evaluate_law(x, y, theta, s, problem.path, cfg.robot, cfg.gains, xp)
         cost += (problem.Q[0] * ev.x_e**2 + problem.Q[1] * ev.y_e**2 + problem.Q[2] * ev.theta_e**2
                  + problem.R * (u[k] - problem.u_ref) ** 2)

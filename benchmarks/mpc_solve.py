@@ -3,7 +3,7 @@
 For each horizon the MPC agent drives one paper-scenario episode (clip saturation, 60 s,
 1200 steps), timing every solve (``agent.stats()``) and recording the state it solved for
 and its optimal cost.  The baseline then solves the SAME problems, state by state: ipopt on
-the NLP written plainly in MX (one ``closed_loop_step`` per step, ``agents.mpc.reference_nlp``),
+the NLP written plainly in MX (the law once per predicted state, ``agents.mpc.reference_nlp``),
 default options (output silenced), no warm start (initial guess u_ref on every input).
 
 Prints median / p99 solve times in ms, the speed-up at the median and the largest relative
