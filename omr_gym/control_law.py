@@ -14,8 +14,6 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numpy as np
-
 from omr_gym.backend import NUMPY, wrap_angle
 from omr_gym.paths import PathFrame
 from omr_gym.robot import RobotParams, wheel_speeds
@@ -102,8 +100,3 @@ def max_feasible_speed(law: LawOutput, q_max: float, xp=NUMPY):
     """
     g = xp.maximum(xp.maximum(xp.abs(law.q1), xp.abs(law.q2)), xp.abs(law.q3))
     return q_max / g
-
-
-def wheel_speed_array(law: LawOutput, u_R) -> np.ndarray:
-    """Commanded wheel speeds (..., 3) in m/s for forward velocity u_R (NumPy only)."""
-    return np.stack([law.q1 * u_R, law.q2 * u_R, law.q3 * u_R], axis=-1)

@@ -27,7 +27,7 @@ from omr_gym.backend import NUMPY
 from omr_gym.choices import Choice
 from omr_gym.control_law import ControlGains, LawOutput, control_law, tracking_errors
 from omr_gym.paths import Path
-from omr_gym.robot import RobotParams, body_from_wheels
+from omr_gym.robot import RobotParams, body_from_wheels, body_to_world
 
 __all__ = ["Integrator", "LawEvaluation", "StepOutput", "advance", "closed_loop_step", "evaluate_law"]
 
@@ -99,14 +99,14 @@ def advance(
         q = saturation(np.stack(np.broadcast_arrays(*commanded), axis=-1))
         applied = (q[..., 0], q[..., 1], q[..., 2])
     u, v, omega = body_from_wheels(*applied, robot)
-    if integrator is Integrator.EULER or integrator == "euler":
+    if integrator == Integrator.EULER:
         heading, factor = theta, dt
     else:
         heading, factor = theta + 0.5 * dt * omega, dt * _sinc(0.5 * dt * omega, xp)
-    c, sn = xp.cos(heading), xp.sin(heading)
+    vx, vy = body_to_world(u, v, heading, xp)  # Eq. 1
     return (
-        x + factor * (c * u - sn * v),
-        y + factor * (sn * u + c * v),
+        x + factor * vx,
+        y + factor * vy,
         theta + dt * omega,
         s + dt * law.k_s * u_R,
         commanded,

@@ -157,7 +157,7 @@ class OMRPathFollowEnv(gym.Env):
             gains=gains, u_ref=u_ref, u_max=u_max, dt=dt, integrator=integrator, Q=Q, R=R,
             wheel_penalty=wheel_penalty, max_distance=max_distance, observation=observation,
         )
-        self._theta_d = "tangent" if theta_d == "tangent" else theta_d
+        self._theta_d = theta_d
         self._random_path = isinstance(path, str) and path == "random"
         self.path: Path = self._make_path(path, rng=0)
         self.render_mode = render_mode

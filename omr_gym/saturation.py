@@ -32,7 +32,7 @@ import numpy as np
 from omr_gym.choices import Choice
 from omr_gym.robot import RobotParams, wheels_to_body_matrix
 
-__all__ = ["Saturation", "clip", "none", "priority", "saturate", "scale"]
+__all__ = ["Saturation", "clip", "priority", "saturate", "scale"]
 
 
 class Saturation(Choice):
@@ -42,11 +42,6 @@ class Saturation(Choice):
     CLIP = "clip"  # VC, Eq. 13: per-wheel clamp, what a motor driver does
     SCALE = "scale"  # VS, Algorithm 1: uniform scaling of all three wheels
     PRIORITY = "priority"  # TP, Section 4.4: translation keeps a minimum share
-
-
-def none(q: np.ndarray, q_max: float) -> np.ndarray:
-    """NC: applied = commanded."""
-    return q
 
 
 def clip(q: np.ndarray, q_max: float) -> np.ndarray:

@@ -123,7 +123,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
             gains=gains, u_ref=u_ref, u_max=u_max, dt=dt, integrator=integrator, Q=Q, R=R,
             wheel_penalty=wheel_penalty, max_distance=max_distance, observation=observation,
         )
-        self._theta_d = "tangent" if theta_d == "tangent" else theta_d
+        self._theta_d = theta_d
         if paths is None:
             specs = [path] * n
         else:
