@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -38,10 +39,15 @@ def write_metadata(zip_path: str | Path, metadata: dict[str, Any]) -> None:
     zip_path = Path(zip_path)
     with zipfile.ZipFile(zip_path) as archive:
         members = {name: archive.read(name) for name in archive.namelist() if name != METADATA_NAME}
-    with zipfile.ZipFile(zip_path, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-        for name, data in members.items():
-            archive.writestr(name, data)
-        archive.writestr(METADATA_NAME, json.dumps(metadata, indent=2, sort_keys=True, default=str))
+    tmp = zip_path.with_name(f".{zip_path.name}.tmp")
+    try:  # a new archive beside the old one, then os.replace: a crash never truncates the model
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            for name, data in members.items():
+                archive.writestr(name, data)
+            archive.writestr(METADATA_NAME, json.dumps(metadata, indent=2, sort_keys=True, default=str))
+        os.replace(tmp, zip_path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def read_metadata(zip_path: str | Path) -> dict[str, Any]:

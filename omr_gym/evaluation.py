@@ -504,8 +504,12 @@ def run_evaluation(config: EvalConfig, progress: bool | None = None,
                 futures = {pool.submit(_task, t): i for i, t in enumerate(tasks)}
                 from concurrent.futures import as_completed
 
-                for fut in as_completed(futures):
-                    results[futures[fut]] = fut.result()
+                try:
+                    for fut in as_completed(futures):
+                        results[futures[fut]] = fut.result()
+                except BaseException:  # a failed rollout or Ctrl-C: don't run the queued ones first
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
                     bar.update()
         else:
             for i, t in enumerate(tasks):
@@ -626,6 +630,9 @@ def write_text_atomic(filename: str | os.PathLike, text: str | bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(text.encode() if isinstance(text, str) else text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make results private
         os.replace(tmp, filename)
     except BaseException:
         if os.path.exists(tmp):

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from omr_gym import ENV_ID
+from omr_gym.evaluation import write_text_atomic
 
 __all__ = ["PATH_DISTRIBUTIONS", "Args", "evaluate_policy_vs_mpc", "paper_episode", "save_model", "train"]
 
@@ -166,8 +168,13 @@ def save_model(model, zip_path: str | Path, observation: str, guard: bool, **met
 
     zip_path = Path(zip_path)
     zip_path.parent.mkdir(parents=True, exist_ok=True)
-    model.save(str(zip_path))
-    write_metadata(zip_path, {"observation": observation, "guard": bool(guard), "env_id": ENV_ID, **metadata})
+    tmp = zip_path.with_name(f".{zip_path.stem}.tmp.zip")
+    try:  # saved and stamped beside the final name, then moved there in one step
+        model.save(str(tmp))
+        write_metadata(tmp, {"observation": observation, "guard": bool(guard), "env_id": ENV_ID, **metadata})
+        os.replace(tmp, zip_path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return zip_path
 
 
@@ -322,7 +329,7 @@ def _callbacks(args: Args, run_dir: Path, reference: dict[str, float] | None, hi
                 self.logger.record("eval/travel_ratio_mpc15", entry["travel_ratio_mpc15"])
                 self.logger.record("eval/cost_ratio_mpc15_unguarded", entry["unguarded"]["cost_ratio_mpc15"])
             history.append(entry)
-            (run_dir / "evaluations.json").write_text(json.dumps(history, indent=2))
+            write_text_atomic(run_dir / "evaluations.json", json.dumps(history, indent=2))
 
     class Progress(BaseCallback):
         def _on_training_start(self) -> None:
@@ -411,7 +418,7 @@ def train(args: Args) -> Path:
     else:
         args.validate()
         run_dir = _run_dir(args)
-        (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
+        write_text_atomic(run_dir / "args.json", json.dumps(dataclasses.asdict(args), indent=2))
     _say(f"run directory: {run_dir}")
     torch.manual_seed(args.seed)
     env = _make_vec_env(args)
@@ -463,7 +470,7 @@ def train(args: Args) -> Path:
         _say(f"final policy {final}: paper {_paper_line(result, reference)}; "
              f"without the guard: {_paper_line(raw, reference)}")
     elapsed = time.perf_counter() - start
-    (run_dir / "wall_time.txt").write_text(f"{elapsed:.1f}\n")
+    write_text_atomic(run_dir / "wall_time.txt", f"{elapsed:.1f}\n")
     _say(f"elapsed wall time: {elapsed:.1f} s ({elapsed / 60:.1f} min)")
     return run_dir
 
