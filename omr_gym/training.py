@@ -415,6 +415,7 @@ def train(args: Args) -> Path:
         saved = {**legacy, **saved}
         args = Args(**{k: (tuple(v) if k == "net_arch" else v) for k, v in saved.items()})
         args.total_timesteps, args.resume = max(total, args.total_timesteps), str(checkpoint)
+        args.validate()  # an edited or damaged args.json fails here, not mid-run
     else:
         args.validate()
         run_dir = _run_dir(args)
