@@ -167,7 +167,7 @@ def agent_spec(name: str, override: tuple[str, float] | None, models_dir: str | 
     raise UnknownAgentError(f"unknown agent {name!r}; valid choices: {AGENT_CHOICES}")
 
 
-def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors") -> gym.Env:
+def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors", **env_options: Any) -> gym.Env:
     """The ``OMRPathFollow-v0`` env for ``spec`` on ``path`` with a time limit of ``steps``.
 
     Args:
@@ -175,6 +175,7 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
         path: the env's ``path`` argument (a name or an N x 2 waypoint array in m).
         steps: the episode's length in control steps.
         observation: the observation variant the agent expects.
+        **env_options: further env options (``perturbation``, ``perturbation_scale``).
     """
     return gym.make(
         ENV_ID,
@@ -183,6 +184,7 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
         priority_share=spec.priority_share,
         observation=observation,
         max_episode_steps=steps,
+        **env_options,
     )
 
 

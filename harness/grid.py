@@ -1,9 +1,10 @@
 """Rollouts of an evaluation: one (agent, seed) task, the grid of them, and the seeds' mean.
 
 Each task is one :func:`omr_gym.rollout.rollout` of a catalogue agent on a fresh env
-(:func:`run_episode`).  :func:`run_grid` runs tasks in this process or across processes;
-a failing task or Ctrl-C stops the others at once (queued tasks are cancelled and the
-worker processes terminated), so neither waits for the rest of the grid.
+(:func:`run_episode`).  :func:`run_grid` runs tasks in this process, across processes or
+on a Ray cluster (:mod:`harness.ray_backend`); a failing task or Ctrl-C stops the others at
+once (queued tasks are cancelled and the worker processes terminated), so neither waits
+for the rest of the grid.  Every task is seeded, so the three give the same numbers.
 """
 
 from __future__ import annotations
@@ -110,12 +111,14 @@ def _paper_start_errors() -> tuple[float, float, float]:
 def start_options(env: Any, config: EvalConfig, seed: int | None) -> tuple[int | None, dict[str, Any] | None]:
     """(reset seed, reset options) of the run's start (:attr:`EvalConfig.start`).
 
-    For ``"paper-errors"`` the env is reset once (seed 0) to read its path: the paper's
-    initial error is placed in the frame at s = 0, and resetting again with the same seed
-    keeps the same path on ``path="random"``.
+    The paper's start is reset with seed 0: the start is fixed, and a perturbed plant
+    draws its episode from that seed (the nominal env draws nothing there).  For
+    ``"paper-errors"`` the env is reset once (seed 0) to read its path: the paper's
+    initial error is placed in the frame at s = 0, and resetting again with the same
+    seed keeps the same path on ``path="random"``.
     """
     if config.start == "paper":
-        return None, {"scenario": "paper"}
+        return 0, {"scenario": "paper"}
     if config.start == "random":
         return seed, None
     _, info = env.reset(seed=0)
@@ -146,12 +149,13 @@ def run_episode(spec: AgentSpec, config: EvalConfig, seed: int | None = None, ke
 
     Args:
         spec: the agent.
-        config: the run (path, start, length).
+        config: the run (path, start, length, perturbation).
         seed: the random start's seed (``config.seeds > 0``), else unused.
         keep_trace: keep the trace and the path for the figures.
     """
     agent = load_policy(spec) if spec.kind == AgentKind.POLICY else None
-    env = make_env(spec, config.path, config.steps, observation=getattr(agent, "observation", "errors"))
+    observation = getattr(agent, "observation", "errors")
+    env = make_env(spec, config.path, config.steps, observation=observation, **config.env_options)
     try:
         if agent is None:
             agent = make_agent(spec, env)
@@ -267,24 +271,33 @@ def run_grid(
     workers: int = 1,
     progress: bool | None = None,
     label: Callable[[T], str] = str,
+    ray_address: str | None = None,
 ) -> list[R]:
-    """``[fn(t) for t in tasks]``, across ``workers`` processes when more than one.
+    """``[fn(t) for t in tasks]``, across ``workers`` processes when more than one, or on Ray.
 
     Args:
         fn: a module-level function (it is pickled to the workers).
         tasks: its arguments.
-        workers: processes (1: in this process).
+        workers: processes (1: in this process); with ``ray_address="local"`` the CPUs of
+            the Ray instance started here.
         progress: a tqdm bar on stderr (None: only when stderr is a terminal).
         label: names a task in the error message.
+        ray_address: run the tasks on this Ray cluster (:func:`harness.ray_backend.run_on_ray`)
+            instead of the process pool; None: the pool.
 
     Raises:
         RolloutError: a task raised; the other tasks are stopped first.
         KeyboardInterrupt: Ctrl-C; the other tasks are stopped first.
+        harness.ray_backend.RayUnavailableError: ``ray_address`` without Ray installed.
     """
     from tqdm import tqdm  # the progress bar only; keeps the import of this module light
 
     bar = tqdm(total=len(tasks), desc="rollouts", unit="episode", disable=None if progress is None else not progress)
     try:
+        if ray_address is not None:
+            from harness.ray_backend import run_on_ray  # Ray: imported only when a cluster is used
+
+            return run_on_ray(fn, tasks, ray_address, workers, label, bar.update, _failure)
         if workers > 1 and len(tasks) > 1:
             return _run_parallel(fn, tasks, workers, label, bar.update)
         return _run_serial(fn, tasks, label, bar.update)
@@ -333,7 +346,7 @@ def run_evaluation(config: EvalConfig, progress: bool | None = None) -> Evaluati
     """
     seeds: list[int | None] = list(range(config.seeds)) if config.seeds else [None]
     tasks = [Task(spec, config, seed, i == 0) for spec in config.agents for i, seed in enumerate(seeds)]
-    results = run_grid(_run_task, tasks, config.workers, progress, label=_task_label)
+    results = run_grid(_run_task, tasks, config.workers, progress, label=_task_label, ray_address=config.ray_address)
     n = len(seeds)
     entries, episodes = {}, {}
     for j, spec in enumerate(config.agents):

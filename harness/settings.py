@@ -5,6 +5,10 @@ Starts: on the figure-eight without seeds, the paper's start (``scenario="paper"
 path frame at s = 0 (x_e, y_e, theta_e of the paper's start), so runs on different paths
 begin equally far from their path.  With ``seeds = N``, N random starts drawn by
 ``env.reset(seed=i)``, i = 0..N-1 (the env's random initial condition).
+
+A run may perturb the robot (``perturbation``, ``perturbation_scale``: the env options of
+docs/robustness.md, the same for every agent) and run its rollouts on a Ray cluster
+(``ray_address``, :mod:`harness.ray_backend`) instead of the local process pool.
 """
 
 from __future__ import annotations
@@ -31,9 +35,23 @@ from harness.catalogue import (
 )
 from omr_gym.config import EPISODE_SECONDS, PAPER
 from omr_gym.paths import PATH_NAMES, WaypointPath
-from omr_gym.validation import non_negative_int, positive_float, positive_int
+from omr_gym.perturbation import PerturbationPreset, make_perturbation
+from omr_gym.validation import non_negative_float, non_negative_int, positive_float, positive_int
 
-__all__ = ["EvalConfig", "EvaluationError", "build_config", "load_waypoints", "resolve_path"]
+__all__ = [
+    "CLUSTER_EXTRA",
+    "EvalConfig",
+    "EvaluationError",
+    "build_config",
+    "check_perturbation",
+    "check_ray_address",
+    "load_waypoints",
+    "resolve_path",
+]
+
+_PERTURBATION_CHOICES = ", ".join(p.value for p in PerturbationPreset)
+#: How to install Ray, for the messages that need it.
+CLUSTER_EXTRA = "pip install 'omr-gym[cluster]'"
 
 _PATH_CHOICES = f"{', '.join(PATH_NAMES)} or a waypoint file (CSV/whitespace N x 2, or .npy)"
 
@@ -55,6 +73,10 @@ class EvalConfig:
         workers: processes for the rollouts (1 = in this process).
         notes: what was skipped or overridden, for the report.
         dt: the sampling period in s.
+        perturbation: the env's ``perturbation`` preset (docs/robustness.md), every agent's.
+        perturbation_scale: the env's ``perturbation_scale``.
+        ray_address: run the rollouts on this Ray cluster (``"auto"``, ``"local"``, an
+            address), or None for the local process pool.
     """
 
     agents: tuple[AgentSpec, ...]
@@ -65,6 +87,19 @@ class EvalConfig:
     workers: int = 1
     notes: tuple[str, ...] = ()
     dt: float = PAPER.dt
+    perturbation: str = "nominal"
+    perturbation_scale: float = 1.0
+    ray_address: str | None = None
+
+    @property
+    def env_options(self) -> dict[str, Any]:
+        """The env options of the run's perturbation (the same for every agent)."""
+        return {"perturbation": self.perturbation, "perturbation_scale": self.perturbation_scale}
+
+    @property
+    def perturbed(self) -> bool:
+        """Whether the plant differs from the law's model (a preset at scale 0 does not)."""
+        return not make_perturbation(self.perturbation).scaled(self.perturbation_scale).nominal
 
     @property
     def steps(self) -> int:
@@ -80,8 +115,8 @@ class EvalConfig:
 
     @property
     def is_paper_setup(self) -> bool:
-        """Whether Table 1's numbers are comparable: the figure-eight for 60 s."""
-        return self.path_label == "eight" and math.isclose(self.episode_seconds, EPISODE_SECONDS)
+        """Whether Table 1's numbers are comparable: the nominal robot on the figure-eight for 60 s."""
+        return self.path_label == "eight" and math.isclose(self.episode_seconds, EPISODE_SECONDS) and not self.perturbed
 
     def spec(self, name: str) -> AgentSpec:
         """The agent called ``name``."""
@@ -205,6 +240,44 @@ def _agent_specs(
     return available
 
 
+def check_perturbation(preset: Any, scale: Any) -> tuple[str, float]:
+    """(preset name, scale) checked as the env checks them.
+
+    Raises:
+        EvaluationError: an unknown preset (the message names the valid ones), a scale
+            that is not a non-negative number, or one that takes a range out of its bounds.
+    """
+    try:
+        name = PerturbationPreset.parse(preset).value if isinstance(preset, str) else None
+    except ValueError:
+        name = None
+    if name is None:
+        raise EvaluationError(f"unknown perturbation {preset!r}; valid choices: {_PERTURBATION_CHOICES}")
+    k = _check(non_negative_float, scale, "the perturbation scale must be a non-negative number")
+    try:
+        make_perturbation(name).scaled(k)
+    except ValueError as exc:
+        raise EvaluationError(f"bad perturbation scale for {name!r}: {exc}") from None
+    return name, k
+
+
+def check_ray_address(address: Any) -> str | None:
+    """The Ray address (None: the process pool); Ray must be installed to use one.
+
+    Raises:
+        EvaluationError: an empty address, or Ray missing (the message names the extra).
+    """
+    if address is None:
+        return None
+    if not isinstance(address, str) or not address.strip():
+        raise EvaluationError(
+            f"the Ray address must be 'auto', 'local' or a cluster address (host:port), got {address!r}"
+        )
+    if not module_available("ray"):
+        raise EvaluationError(f"--ray-address needs Ray, which is not installed; install it with {CLUSTER_EXTRA}")
+    return address.strip()
+
+
 def build_config(
     agents: Sequence[str] | None = None,
     path: str = "eight",
@@ -214,6 +287,9 @@ def build_config(
     episode_seconds: float = EPISODE_SECONDS,
     workers: int = 1,
     models_dir: str | os.PathLike[str] = "models",
+    perturbation: str = "nominal",
+    perturbation_scale: float = 1.0,
+    ray_address: str | None = None,
 ) -> EvalConfig:
     """Validate every setting and return the run's :class:`EvalConfig`.
 
@@ -230,6 +306,9 @@ def build_config(
         episode_seconds: the episode's length in s.
         workers: processes for the rollouts.
         models_dir: the folder of ``ppo_omr.zip`` and ``bc_omr.zip``.
+        perturbation: the env's perturbation preset for every agent (docs/robustness.md).
+        perturbation_scale: the factor on the preset's ranges (>= 0).
+        ray_address: a Ray cluster for the rollouts (:func:`check_ray_address`).
 
     Raises:
         EvaluationError: a bad setting, in one line naming the valid choices.
@@ -238,7 +317,13 @@ def build_config(
     n_seeds = _check(non_negative_int, seeds, "seeds must be a non-negative integer (0 = the paper's start)")
     n_workers = _check(positive_int, workers, "workers must be a positive integer")
     steps = [_check(positive_int, h, "MPC horizons must be positive integers (steps)") for h in horizons]
+    preset, scale = check_perturbation(perturbation, perturbation_scale)
+    address = check_ray_address(ray_address)
     notes: list[str] = []
-    specs = _agent_specs(agents, steps, saturation, FsPath(models_dir), notes)
+    # Ray's workers do not run in this folder: they get the model files by absolute name.
+    models = FsPath(models_dir).resolve() if address is not None else FsPath(models_dir)
+    specs = _agent_specs(agents, steps, saturation, models, notes)
     env_path, label = resolve_path(path)
-    return EvalConfig(tuple(specs), env_path, label, seconds, n_seeds, n_workers, tuple(notes))
+    return EvalConfig(
+        tuple(specs), env_path, label, seconds, n_seeds, n_workers, tuple(notes), PAPER.dt, preset, scale, address
+    )

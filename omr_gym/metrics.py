@@ -6,13 +6,23 @@ theta_e^2 (rad^2), velocity error (v - u_ref)^2 with v the robot's *applied* tra
 speed over each step (K samples).  MSE is the mean over samples, ISE the *sum* over samples
 (Table 1's ISE / MSE ratio is about 1200 in every column).  Travel distance is
 s(T) - s(0), the unwrapped arc length the virtual vehicle covered, in m.
+
+Every index is computed on the TRUE state: :class:`EpisodeRecorder` reads ``info["truth"]``
+(docs/robustness.md) when the info has it -- the true errors and pose, the wheel speeds the
+driver applied at the true limit, the true body velocity and ``saturated`` against the true
+wheel limit -- and the measured keys otherwise.  In the nominal preset the truth holds the
+very values of the measured keys, so every figure is the same either way.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
+
+from omr_gym.info import TRUTH_KEY
 
 __all__ = ["EpisodeMetrics", "EpisodeRecorder", "compute_metrics"]
 
@@ -34,7 +44,7 @@ class EpisodeMetrics:
     travel_distance: float
     max_wheel_speed: float  # largest applied |q_i|, m/s
     max_wheel_speed_commanded: float  # largest commanded |q_i|, m/s
-    saturated_steps: int  # steps whose commanded wheel speeds exceeded q_max
+    saturated_steps: int  # steps whose commanded wheel speeds exceeded the (true) q_max
     episode_cost: float  # sum of the stage costs (minus the return)
     steps: int
 
@@ -95,11 +105,20 @@ def compute_metrics(
     )
 
 
+def _truth(info: dict) -> Any:
+    """``info["truth"]``, or ``info`` itself when it has none (the measured keys then)."""
+    truth = info.get(TRUTH_KEY)
+    return info if truth is None else truth
+
+
 class EpisodeRecorder:
     """Collects an episode from the env's ``info`` dicts and returns its metrics and trace.
 
     Call :meth:`reset` with the reset ``info`` and :meth:`step` with each step's action,
-    reward and ``info``.
+    reward and ``info``.  The errors, pose, applied wheel speeds, body velocity, speed and
+    ``saturated`` come from ``info["truth"]`` when present (the module docstring); the
+    commanded wheel speeds, the action and ``s`` are the controller's own and exact.  The
+    trace also keeps the measured errors and pose (``errors_measured``, ``pose_measured``).
     """
 
     def __init__(self, u_ref: float) -> None:
@@ -109,10 +128,13 @@ class EpisodeRecorder:
     def reset(self, info: dict) -> None:
         """Start a new episode from the reset ``info``."""
         self.reset_called = True
+        truth = _truth(info)
         self.t = [0.0]
-        self.errors = [np.asarray(info["tracking_errors"], dtype=float)]
+        self.errors = [np.asarray(truth["tracking_errors"], dtype=float)]
         self.s = [float(info["s"])]
-        self.pose = [np.asarray(info["pose"], dtype=float)]
+        self.pose = [np.asarray(truth["pose"], dtype=float)]
+        self.errors_measured = [np.asarray(info["tracking_errors"], dtype=float)]
+        self.pose_measured = [np.asarray(info["pose"], dtype=float)]
         self.actions: list[float] = []
         self.speeds: list[float] = []
         self.rewards: list[float] = []
@@ -126,17 +148,23 @@ class EpisodeRecorder:
         """Record one step: the applied u_R (m/s), the reward, the step's ``info``, dt (s)."""
         if not self.reset_called:
             raise RuntimeError("EpisodeRecorder.step called before reset")
+        truth = _truth(info)
+        body = np.asarray(truth["body_velocity"], dtype=float)
         self.t.append(self.t[-1] + dt)
-        self.errors.append(np.asarray(info["tracking_errors"], dtype=float))
+        self.errors.append(np.asarray(truth["tracking_errors"], dtype=float))
         self.s.append(float(info["s"]))
-        self.pose.append(np.asarray(info["pose"], dtype=float))
+        self.pose.append(np.asarray(truth["pose"], dtype=float))
+        self.errors_measured.append(np.asarray(info["tracking_errors"], dtype=float))
+        self.pose_measured.append(np.asarray(info["pose"], dtype=float))
         self.actions.append(float(action))
-        self.speeds.append(float(info["speed"]))
+        # |(u, v)| of the true body velocity: the env's info["speed"] is the same math.hypot
+        # of the same floats in the nominal preset (and the controller's model otherwise).
+        self.speeds.append(math.hypot(float(body[0]), float(body[1])))
         self.rewards.append(float(reward))
-        self.saturated.append(bool(info["saturated"]))
+        self.saturated.append(bool(truth["saturated"]))
         self.wheels_commanded.append(np.asarray(info["wheel_speeds_commanded"], dtype=float))
-        self.wheels_applied.append(np.asarray(info["wheel_speeds_applied"], dtype=float))
-        self.body.append(np.asarray(info["body_velocity"], dtype=float))
+        self.wheels_applied.append(np.asarray(truth["wheel_speeds_applied"], dtype=float))
+        self.body.append(body)
         self.virtual_speed.append(float(info["virtual_vehicle_speed"]))
 
     def metrics(self) -> EpisodeMetrics:
@@ -153,11 +181,17 @@ class EpisodeRecorder:
         )
 
     def trace(self) -> dict[str, np.ndarray]:
-        """Arrays for plotting: time, pose, errors, wheel speeds, body velocities, actions."""
+        """Arrays for plotting: time, pose, errors, wheel speeds, body velocities, actions.
+
+        ``pose``, ``errors``, ``wheels_applied`` and ``body_velocity`` are the true ones;
+        ``pose_measured`` and ``errors_measured`` what the controller saw.
+        """
         return {
             "t": np.array(self.t),
             "pose": np.array(self.pose),
             "errors": np.array(self.errors),
+            "pose_measured": np.array(self.pose_measured),
+            "errors_measured": np.array(self.errors_measured),
             "s": np.array(self.s),
             "action": np.array(self.actions),
             "speed": np.array(self.speeds),
