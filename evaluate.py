@@ -4,7 +4,7 @@
     python evaluate.py --agents NC,VC --episode-seconds 10 --no-plots --out /tmp/quick
     python evaluate.py --path circle --seeds 10 --workers 2
     python evaluate.py --perturbation realistic,harsh --path eight,random --seeds 20 --workers 2
-    python evaluate.py --sweep --perturbation harsh --agents MPC15,FS --seeds 10 --out docs
+    python evaluate.py --sweep --agents MPC15,FS --seeds 10 --out docs
     python evaluate.py --seeds 10 --ray-address auto     # on a running Ray cluster (docs/scaling.md)
 
 Three reports: Table 1 (table1.md, results.json, figures/) by default; the robustness table
@@ -124,7 +124,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ".json): per agent the episode cost on the true state, position MSE, travel, steps with a commanded "
         "wheel over the TRUE limit and the MPC solve times (mean ± std over --seeds), and the episode cost "
         "paired with --reference on the nominal robot (mean difference, 95 %% CI, relative %%). With --sweep: "
-        "the one preset to scale. Default: Table 1 on the nominal robot (the sweep: harsh)",
+        "the one preset to scale. Default: Table 1 on the nominal robot (the sweep: realistic, whose scale 2 is "
+        "about harsh)",
     )
     parser.add_argument(
         "--perturbation-scale",
@@ -145,7 +146,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--sweep",
         action="store_true",
-        help="sweep the perturbation scale of one preset (--perturbation, default harsh) over --scales with "
+        help="sweep the perturbation scale of one preset (--perturbation, default realistic) over --scales with "
         "--seeds N >= 2: per agent the cost ratio to --reference and the violation rate, median and 25-75 %% "
         "band over the seeds (robustness_sweep.md / .json, figures/robustness_sweep.png; --out docs updates "
         "docs/figures/robustness_sweep.png)",
@@ -230,7 +231,7 @@ def settings(args: argparse.Namespace) -> tuple[EvalConfig | RobustnessConfig, O
     out = OutputDir.check(args.out)
     if not robust:
         return config, out
-    presets = args.perturbation or ("harsh" if args.sweep else "nominal")
+    presets = args.perturbation or ("realistic" if args.sweep else "nominal")
     scale = 1.0 if args.perturbation_scale is None else args.perturbation_scale
     sweep = _scales(args.scales) if args.sweep else None
     return build_robustness(config, paths, presets, scale, args.reference, sweep), out
