@@ -27,6 +27,10 @@ import os
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
+import agents
+import harness
+import omr_gym
+
 __all__ = ["LOCAL", "ClusterError", "RayUnavailableError", "import_ray", "run_on_ray", "runtime_env"]
 
 T = TypeVar("T")
@@ -75,10 +79,6 @@ def runtime_env() -> dict[str, Any]:
     Pass it to ``ray.init`` when starting Ray yourself before :func:`run_on_ray` (which
     uses the connection it finds as it is).
     """
-    import agents
-    import harness
-    import omr_gym
-
     folders = [os.path.dirname(os.path.abspath(str(m.__file__))) for m in (omr_gym, agents, harness)]
     threads = {name: "1" for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
     return {"py_modules": folders, "env_vars": threads}
