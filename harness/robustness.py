@@ -381,7 +381,11 @@ def format_table(doc: dict[str, Any]) -> str:
                 f"{_mean_std(row, 'saturated_steps', 1)} | {_mean_std(row, 'solve_ms_median', 2)} | "
                 f"{_mean_std(row, 'solve_ms_p99', 2)} | {row['terminated_episodes']}/{row['n']} |"
             )
-        md.append("")
+        key = (path, ref, "nominal", 1.0)
+        base = next(
+            r for r in doc["cells"] if (r["path"], r["agent"], r["perturbation"], r["perturbation_scale"]) == key
+        )
+        md += ["", f"Reference: {ref} on the nominal robot, episode cost {_mean_std(base, 'episode_cost', 3)}.", ""]
     return "\n".join(md)
 
 

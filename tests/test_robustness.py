@@ -166,6 +166,8 @@ def test_cli_robustness_table(table_run):
     for title in ("### eight, nominal", "### eight, realistic", "### random, nominal", "### random, realistic"):
         assert title in md and title in proc.stdout
     assert "Δ cost vs nominal VC [95 % CI]" in md and f"Run: `{doc['run_id']}`" in md
+    ref = cells[("random", "nominal", "VC")]["episode_cost"]
+    assert f"Reference: VC on the nominal robot, episode cost {ref['mean']:.3f} ± {ref['std']:.3f}." in md
 
 
 @pytest.mark.slow  # builds an MPC (CasADi): about 8 s
