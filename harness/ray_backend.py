@@ -88,7 +88,7 @@ def _connect(ray: Any, address: str, workers: int) -> bool:
     """Start or join Ray unless this process already has; whether it did."""
     if ray.is_initialized():
         return False
-    options: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False, "runtime_env": runtime_env()}
+    options: dict[str, Any] = {"logging_level": logging.ERROR, "log_to_driver": False, "runtime_env": runtime_env()}
     if address == LOCAL:
         options.update(num_cpus=max(1, workers), include_dashboard=False)
     try:

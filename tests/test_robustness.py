@@ -363,3 +363,15 @@ def test_ray_cluster_not_running_is_exit_1(tmp_path):
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("evaluate.py: error: cannot start or reach Ray at 'auto'") and "nothing written" in last
     assert not out.exists()
+
+
+@pytest.mark.slow  # a private Ray instance: about 10 s
+@pytest.mark.timeout(240)
+@pytest.mark.skipif(not HAS_RAY, reason="ray is not installed")
+def test_cli_table1_on_a_local_ray_instance_matches_the_pool(tmp_path):
+    args = ["--agents", "VC,FS", "--seeds", "2", "--episode-seconds", "1", "--no-plots", "--workers", "2"]
+    pool = run_cli(*args, "--out", str(tmp_path / "pool"))
+    on_ray = run_cli(*args, "--ray-address", "local", "--out", str(tmp_path / "ray"))
+    assert pool.returncode == 0 and on_ray.returncode == 0, pool.stderr + on_ray.stderr
+    a, b = (json.loads((tmp_path / d / "results.json").read_text())["agents"] for d in ("pool", "ray"))
+    assert a == b
