@@ -344,7 +344,7 @@ def test_ctrl_c_on_ray_exits_130_and_writes_nothing(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert time.monotonic() - t0 < 30
     assert proc.returncode == 130, err
-    assert err.strip().splitlines()[-1] == "evaluate.py: interrupted; nothing written"
+    assert err.strip().splitlines() == ["evaluate.py: interrupted; nothing written"]
     assert sorted(p.name for p in out.iterdir()) == ["results.json"]
     assert (out / "results.json").read_text() == '{"earlier": true}\n'
 
@@ -375,3 +375,21 @@ def test_cli_table1_on_a_local_ray_instance_matches_the_pool(tmp_path):
     assert pool.returncode == 0 and on_ray.returncode == 0, pool.stderr + on_ray.stderr
     a, b = (json.loads((tmp_path / d / "results.json").read_text())["agents"] for d in ("pool", "ray"))
     assert a == b
+
+
+@pytest.mark.slow  # a private Ray instance: about 8 s
+@pytest.mark.timeout(240)
+@pytest.mark.skipif(not (HAS_RAY and importlib.util.find_spec("stable_baselines3")), reason="needs ray and SB3")
+def test_a_failing_rollout_on_ray_exits_1_with_one_line(tmp_path):
+    models = tmp_path / "models"
+    models.mkdir()
+    (models / "ppo_omr.zip").write_text("not a zip\n")  # exists, so it passes the checks; loading fails
+    proc = run_cli(
+        "--agents", "PPO,VC", "--models", str(models), "--seeds", "4", "--episode-seconds", "1",
+        "--ray-address", "local", "--workers", "2", "--no-plots", "--out", str(tmp_path / "out"),
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("evaluate.py: error: rollout PPO seed "), proc.stderr
+    assert "is not a zip file" in lines[0] and lines[0].endswith("; nothing written")
+    assert not (tmp_path / "out").exists()
