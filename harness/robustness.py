@@ -5,17 +5,17 @@ the episode cost, the position MSE, the travel and the *violations*, steps whose
 wheel speeds exceeded the TRUE wheel limit.  Two reports (docs/robustness.md,
 "Robustness evaluation"):
 
-- :func:`run_table`: per path and perturbation, every agent's mean and sample std over
+- the table (:func:`write_table`): per path and perturbation, every agent's mean and sample std over
   the seeds, and a paired comparison of its episode cost with a reference agent (MPC15)
   on the nominal robot over the same seeds: the mean difference with its 95 % confidence
   interval (Student's t on the paired differences) and the relative difference in %.
-- :func:`run_sweep`: one preset at scales 0..2; per agent and scale the episode cost
+- the sweep (:func:`write_sweep`): one preset at scales 0..2; per agent and scale the episode cost
   divided by the reference agent's at the same scale and seed, and the violation rate
   (violations / steps), each as the median and the 25-75 % band over the seeds.
 
 Seeds are the held-out ones, 0..N-1 (training draws seeds from 100000 on).  The grid of
 (path, perturbation, agent, seed) tasks goes through :func:`harness.grid.run_grid`: the
-local process pool, or a Ray cluster with ``ray_address``.
+local process pool, or a Ray cluster with ``ray_address`` (:func:`run_robustness`).
 """
 
 from __future__ import annotations
@@ -46,8 +46,11 @@ __all__ = [
     "format_sweep",
     "format_table",
     "paired_difference",
+    "plot_sweep",
     "run_robustness",
+    "sweep_document",
     "sweep_points",
+    "table_document",
     "write_sweep",
     "write_table",
 ]
