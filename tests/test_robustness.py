@@ -234,13 +234,30 @@ BAD = [
 ]
 
 
+def _main_exit_code(argv: list[str]) -> int:
+    """evaluate.main in this process (argparse's errors exit through SystemExit)."""
+    import evaluate
+
+    try:
+        return evaluate.main(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+
 @pytest.mark.parametrize(("args", "message"), BAD)
-def test_bad_robustness_input_exits_2_without_output(tmp_path, args, message):
+def test_bad_robustness_input_exits_2_without_output(tmp_path, capsys, args, message):
     out = tmp_path / "never"
-    proc = run_cli("--agents", "VC", *args, "--out", str(out), timeout=120)
-    assert proc.returncode == 2, proc.stderr
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert _main_exit_code(["--agents", "VC", *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and message in lines[0], err
+    assert not out.exists()
+
+
+def test_bad_robustness_input_exits_2_from_the_command_line(tmp_path):
+    out = tmp_path / "never"
+    proc = run_cli("--agents", "VC", "--perturbation", "stormy", "--out", str(out), timeout=120)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "unknown perturbation" in proc.stderr
     assert not out.exists()
 
 
