@@ -436,15 +436,19 @@ def _bind(fn: ca.Function, inputs: list[np.ndarray]):
     return buf, trigger, outputs
 
 
-def _sqp_outputs(problem: _Problem, ex: HorizonExpressions) -> dict[str, Any]:
+def _sqp_outputs(problem: _Problem, ex: HorizonExpressions, q_max: Any = None) -> dict[str, Any]:
     """Everything one SQP iteration needs at u, as expressions of (u, p).
 
     The Gauss-Newton QP in the step d (``h``, ``g``, the wheel rows ``a`` with bounds
     ``lba``/``uba`` and the bounds ``lbx``/``ubx`` on d), the cost and the l1 violation of
     the wheel limit (m/s), besides the residuals and wheel speeds with their Jacobians.
     Computing them in the (compiled) function leaves no NumPy work to the iteration.
+    ``q_max`` is the wheel limit (m/s; a float or an entry of ``ex.p``), None for the
+    problem's.  The number of inputs is that of ``ex.u``.
     """
-    N, R = problem.horizon, problem.R
+    N, R = ex.u.numel(), problem.R
+    if q_max is None:
+        q_max = problem.q_max
     du = ex.u - problem.u_ref
     jr = ex.residual_jacobian
     outputs = {
@@ -454,13 +458,13 @@ def _sqp_outputs(problem: _Problem, ex: HorizonExpressions) -> dict[str, Any]:
         "jc": ex.wheel_jacobian,
         "h": 2.0 * (jr.T @ jr) + (2.0 * R + 1e-12) * ca.DM.eye(N),  # positive definite
         "g": 2.0 * (jr.T @ ex.residuals + R * du),
-        "lba": -problem.q_max - ex.wheels,
-        "uba": problem.q_max - ex.wheels,
+        "lba": -q_max - ex.wheels,
+        "uba": q_max - ex.wheels,
         "lbx": problem.u_min - ex.u,
         "ubx": problem.u_max - ex.u,
         "merit": ca.vertcat(
             ca.sumsqr(ex.residuals) + R * ca.sumsqr(du),
-            ca.sum1(ca.fmax(ca.fabs(ex.wheels) - problem.q_max, 0.0)),
+            ca.sum1(ca.fmax(ca.fabs(ex.wheels) - q_max, 0.0)),
             ca.mmax(ca.fabs(ex.wheels)),
         ),
     }
@@ -498,20 +502,31 @@ def _nlpsol_options(settings: MPCSettings) -> dict[str, Any]:
 
 
 class _Model:
-    """The horizon's model and solver for one path, built once and then only evaluated."""
+    """The horizon's model and solver for one path, built once and then only evaluated.
 
-    def __init__(self, problem: _Problem, settings: MPCSettings) -> None:
+    ``expressions`` builds the horizon on symbols (default :func:`_horizon_expressions`, the
+    nominal robot); ``q_max_index`` is the entry of the parameter vector that holds the wheel
+    limit, None for the problem's fixed ``q_max`` (:mod:`agents.mpc_plant` passes both).
+    """
+
+    def __init__(
+        self, problem: _Problem, settings: MPCSettings, expressions: Any = None, q_max_index: int | None = None
+    ) -> None:
         t0 = time.perf_counter()
         self.problem, self.settings = problem, settings
+        self.q_max = problem.q_max  # the wheel limit of the current solve (m/s)
+        self._q_max_index = q_max_index
         sym = ca.SX if problem.path.supports_sx else ca.MX
-        ex = _horizon_expressions(problem, sym)
+        ex = (_horizon_expressions if expressions is None else expressions)(problem, sym)
         self.rollout = ca.Function(
-            "omr_rollout", [ex.u, ex.p], [ex.states, ex.errors, ca.reshape(ex.wheels, 3, problem.horizon)]
+            "omr_rollout", [ex.u, ex.p], [ex.states, ex.errors, ca.reshape(ex.wheels, 3, ex.wheels.numel() // 3)]
         )
         self.jit = False
         self.solver = settings.solver
         if settings.solver == "sqp":
             self._build_sqp(ex, sym)
+        elif expressions is not None:
+            raise ValueError(f"this prediction model needs MPCSettings.solver 'sqp', got {settings.solver!r}")
         else:
             nlp = reference_nlp(problem, sym=sym)
             self._nlp = ca.nlpsol(
@@ -523,32 +538,33 @@ class _Model:
     # ---------------------------------------------------------------- sqp internals
     def _build_sqp(self, ex: HorizonExpressions, sym: Any) -> None:
         """The model function (compiled if asked) and the QP, bound to shared NumPy buffers."""
-        N = self.problem.horizon
-        outputs = _sqp_outputs(self.problem, ex)
+        N, n_r, n_c = ex.u.numel(), ex.residuals.numel(), ex.wheels.numel()
+        limit = None if self._q_max_index is None else ex.p[self._q_max_index]
+        outputs = _sqp_outputs(self.problem, ex, limit)
         names = list(outputs)
         model = ca.Function("omr_mpc_model", [ex.u, ex.p], list(outputs.values()), ["u", "p"], names)
         if self.settings.jit and sym is ca.SX:
             model, self.jit = _compile(model, [ex.u, ex.p], list(outputs.values()), self.settings.jit_flags)
-        self.u, self.p = np.zeros(N), np.zeros(4)
+        self.u, self.p = np.zeros(N), np.zeros(ex.p.numel())
         self._floor = 0.0  # lower bound on u_0 of the current solve (m/s)
         self._model_buf, self._eval, out = _bind(model, [self.u, self.p])
         self._model = model
         arrays = dict(zip(names, out, strict=True))
         self._outputs = arrays  # the buffers hold raw pointers: the arrays must live as long as they do
         self.r, self.c, self._merit = arrays["r"], arrays["c"], arrays["merit"]
-        self.jr = arrays["jr"].reshape(3 * N + 3, N, order="F")  # views of the output buffers
-        self.jc = arrays["jc"].reshape(3 * N, N, order="F")
+        self.jr = arrays["jr"].reshape(n_r, N, order="F")  # views of the output buffers
+        self.jc = arrays["jc"].reshape(n_c, N, order="F")
         self.lba, self.uba, self.lbx, self.ubx = (arrays[k] for k in ("lba", "uba", "lbx", "ubx"))
-        self._build_qp(N, arrays)
+        self._build_qp(N, arrays, n_c)
 
-    def _build_qp(self, N: int, arrays: dict[str, np.ndarray]) -> None:
+    def _build_qp(self, N: int, arrays: dict[str, np.ndarray], n_c: int) -> None:
         """DAQP on the dense QP, reading the model's output buffers in place."""
         daqp = {"primal_tol": 1e-12, "iter_limit": 1000}
         daqp.update(self.settings.solver_options.get("daqp", {}))
         qp = ca.conic(
             "omr_mpc_qp",
             "daqp",
-            {"h": ca.Sparsity.dense(N, N), "a": ca.Sparsity.dense(3 * N, N)},
+            {"h": ca.Sparsity.dense(N, N), "a": ca.Sparsity.dense(n_c, N)},
             {"daqp": daqp, "error_on_fail": False},
         )
         buf, self._qp_eval = qp.buffer()
@@ -563,7 +579,7 @@ class _Model:
             ("ubx", "ubx"),
         ):
             _set_buffer(buf.set_arg, qp.index_in(name), arrays[key])
-        self.d, self.lam_a, self.lam_xq = np.zeros(N), np.zeros(3 * N), np.zeros(N)
+        self.d, self.lam_a, self.lam_xq = np.zeros(N), np.zeros(n_c), np.zeros(N)
         self._qp_cost = np.zeros(1)
         for name, arr in (("x", self.d), ("cost", self._qp_cost), ("lam_a", self.lam_a), ("lam_x", self.lam_xq)):
             _set_buffer(buf.set_res, qp.index_out(name), arr)
@@ -591,7 +607,7 @@ class _Model:
             return math.nan
         slack = 1e-9 + 1e-7 * d_max
         # lba <= jc d <= uba with lba = -q_max - c, uba = q_max - c, and u_min <= u + d <= u_max
-        if float(np.max(np.abs(self.jc @ d + self.c))) > pr.q_max + slack:
+        if float(np.max(np.abs(self.jc @ d + self.c))) > self.q_max + slack:
             return math.nan
         trial = self.u + d
         if float(trial.min()) < pr.u_min - slack or float(trial.max()) > pr.u_max + slack:
@@ -622,6 +638,8 @@ class _Model:
             return self._solve_nlpsol(state, u0, lam_g0, lam_x0, floor)
         pr, st = self.problem, self.settings
         self.p[:] = state
+        if self._q_max_index is not None:
+            self.q_max = float(state[self._q_max_index])
         u = np.clip(u0, pr.u_min, pr.u_max)
         u[0] = max(u[0], floor)
         self._floor = floor
@@ -632,7 +650,7 @@ class _Model:
             d_max = self._solve_qp() if math.isfinite(cost) else math.nan
             if not d_max <= math.inf:
                 return MPCSolution(u, cost, it, False, lam_g0, lam_x0)
-            if d_max <= st.tol and self._merit[2] <= pr.q_max + st.feasibility_tol:
+            if d_max <= st.tol and self._merit[2] <= self.q_max + st.feasibility_tol:
                 return MPCSolution(u, cost, it, True, lam_a.copy(), self.lam_xq.copy())  # converged at u
             nu = max(nu, 1.1 * float(np.max(np.abs(lam_a))))
             step = self._line_search(u, d, cost + nu * viol, float(self.g @ d) - nu * viol, nu)
@@ -640,7 +658,7 @@ class _Model:
                 return MPCSolution(u, cost, it, False, lam_a.copy(), self.lam_xq.copy())
             alpha, cost, viol = step
             u = u + alpha * d
-            if alpha * d_max <= st.tol and self._merit[2] <= pr.q_max + st.feasibility_tol:
+            if alpha * d_max <= st.tol and self._merit[2] <= self.q_max + st.feasibility_tol:
                 return MPCSolution(u, cost, it, True, lam_a.copy(), self.lam_xq.copy())
         return MPCSolution(u, cost, st.max_iter, False, lam_a.copy(), self.lam_xq.copy())
 
@@ -780,9 +798,14 @@ class MPCAgent:
         """N, the prediction and control horizon in steps."""
         return int(self.settings.horizon)
 
+    @property
+    def n_inputs(self) -> int:
+        """The number of inputs the solver chooses (N; fewer when commands are in flight)."""
+        return self.horizon
+
     def reset(self) -> None:
         """Forget the warm start and clear the episode statistics."""
-        N = self.horizon
+        N = self.n_inputs
         self._warm: np.ndarray | None = None
         self._lam_g, self._lam_x = np.zeros(3 * N), np.zeros(N)
         self._solve_ms: list[float] = []
@@ -839,21 +862,25 @@ class MPCAgent:
         floor = float(guard_speed(min(self._progress_speed, model.problem.u_max), u_feasible, MATH))
         self._steps += 1
         sol = self._timed_solve(model, state, safe, floor)
+        u = self._accept(sol, safe, floor, model.problem.u_max)
+        # Last guard: the wheel limit at the current state in closed form, with the float32 margin.
+        return float(guard_speed(u, u_feasible, MATH))
+
+    def _accept(self, sol: MPCSolution | None, safe: float, floor: float, u_max: float) -> float:
+        """The input to send from a solve (``safe`` if it failed); shifts the warm start."""
         self.last_solution = sol
         if sol is None or not sol.success or not np.all(np.isfinite(sol.u)):
             self._failures += 1
             self._warm = None
             self._lam_g[:], self._lam_x[:] = 0.0, 0.0
-            u = safe
-        else:
-            # Shift for the next solve: drop the first input, repeat the last (primal and dual).
-            self._warm = np.concatenate([sol.u[1:], sol.u[-1:]])
-            self._lam_g = np.concatenate([sol.lam_g[3:], sol.lam_g[-3:]])
-            self._lam_x = np.concatenate([sol.lam_x[1:], sol.lam_x[-1:]])
-            u = min(max(float(sol.u[0]), 0.0), model.problem.u_max)
-            self._progress_steps += bool(floor > 0.0 and u <= floor * (1.0 + 1e-9))
-        # Last guard: the wheel limit at the current state in closed form, with the float32 margin.
-        return float(guard_speed(u, u_feasible, MATH))
+            return safe
+        # Shift for the next solve: drop the first input, repeat the last (primal and dual).
+        self._warm = np.concatenate([sol.u[1:], sol.u[-1:]])
+        self._lam_g = np.concatenate([sol.lam_g[3:], sol.lam_g[-3:]])
+        self._lam_x = np.concatenate([sol.lam_x[1:], sol.lam_x[-1:]])
+        u = min(max(float(sol.u[0]), 0.0), u_max)
+        self._progress_steps += bool(floor > 0.0 and u <= floor * (1.0 + 1e-9))
+        return u
 
     def _timed_solve(self, model: _Model, state: np.ndarray, safe: float, floor: float) -> MPCSolution | None:
         """The solve from the warm start (or the safe speed), timed; None if CasADi raised."""
@@ -871,7 +898,7 @@ class MPCAgent:
     def _initial_guess(self, safe: float) -> np.ndarray:
         if self._warm is not None:
             return self._warm
-        return np.full(self.horizon, max(safe, 0.0))
+        return np.full(self.n_inputs, max(safe, 0.0))
 
     def solve(self, pose, s: float, u0=None) -> MPCSolution:
         """Solve the NLP once, without touching the warm start or the statistics.
