@@ -12,6 +12,11 @@ TP<p>  constant u_ref                                              priority, p/1
 MPC3   ``MPCAgent.from_env(env, horizon=3)``                       clip
 MPC15  ``MPCAgent.from_env(env, horizon=15)``                      clip
 MPC<h> MPC with horizon h                                          clip
+MPC15-oracle ``PlantMPCAgent`` given the episode's true plant      clip
+             (``harness.oracle.OracleAgent``; an upper bound)
+MPC15-robust ``PlantMPCAgent`` with the known delay and motor lag,  clip
+             nominal traction and L_w, a tightened wheel limit
+MPC<h>-oracle, MPC<h>-robust: the same with horizon h
 FS     ``FeasibleSpeedAgent`` (largest feasible u_R, capped)       clip
 PPO    ``PolicyAgent.load(models/ppo_omr.zip)``                    clip
 BC     ``PolicyAgent.load(models/bc_omr.zip)``                     clip
@@ -62,7 +67,10 @@ PAPER_AGENTS = ("NC", "VC", "VS", "TP25", "TP50", "MPC3", "MPC15")
 DEFAULT_AGENTS = (*PAPER_AGENTS, "FS")
 #: The trained policies and their zip files in the models folder.
 POLICY_MODELS = {"PPO": "ppo_omr.zip", "BC": "bc_omr.zip"}
-AGENT_CHOICES = "NC, VC, VS, TP25, TP50 (or TP<percent>), MPC3, MPC15 (or MPC<horizon>), FS, PPO, BC"
+AGENT_CHOICES = (
+    "NC, VC, VS, TP25, TP50 (or TP<percent>), MPC3, MPC15 (or MPC<horizon>), "
+    "MPC15-oracle, MPC15-robust (or MPC<horizon>-oracle/-robust), FS, PPO, BC"
+)
 SATURATION_CHOICES = "none, clip, scale, priority, priority:<share in [0, 1]>"
 
 _CONSTANT_SATURATION = {"NC": "none", "VC": "clip", "VS": "scale"}
@@ -92,6 +100,8 @@ class AgentSpec:
         priority_share: the TP share of the capacity (used by ``"priority"`` only).
         horizon: MPC prediction horizon in steps.
         model: the policy's zip file.
+        plant: the MPC's prediction model: None (the nominal robot), ``"oracle"`` (the
+            episode's true plant) or ``"robust"`` (what the robot knows, docs/mpc.md).
     """
 
     name: str
@@ -100,6 +110,7 @@ class AgentSpec:
     priority_share: float = 0.5
     horizon: int | None = None
     model: str | None = None
+    plant: str | None = None
 
     @property
     def saturation_label(self) -> str:
@@ -156,9 +167,11 @@ def agent_spec(name: str, override: tuple[str, float] | None, models_dir: str | 
     if m := re.fullmatch(r"TP(\d{1,3})", name):
         if int(m.group(1)) <= 100:
             return AgentSpec(name, AgentKind.CONSTANT.value, "priority", priority_share=int(m.group(1)) / 100.0)
-    elif m := re.fullmatch(r"MPC(\d{1,4})", name):
+    elif m := re.fullmatch(r"MPC(\d{1,4})(?:-(ORACLE|ROBUST))?", name.upper()):
         if int(m.group(1)) >= 1:
-            return AgentSpec(name, AgentKind.MPC.value, sat, share, horizon=int(m.group(1)))
+            plant = m.group(2).lower() if m.group(2) else None
+            column = f"MPC{m.group(1)}-{plant}" if plant else name
+            return AgentSpec(column, AgentKind.MPC.value, sat, share, horizon=int(m.group(1)), plant=plant)
     elif name == "FS":
         return AgentSpec(name, AgentKind.FEASIBLE.value, sat, share)
     elif name in POLICY_MODELS:
@@ -192,11 +205,32 @@ def make_agent(spec: AgentSpec, env: gym.Env) -> Controller:
         return ConstantSpeedAgent.from_env(env)
     if spec.kind == AgentKind.FEASIBLE:
         return FeasibleSpeedAgent.from_env(env)
+    if spec.kind == AgentKind.MPC and spec.horizon is not None and spec.plant is not None:
+        return _plant_mpc(spec.plant, spec.horizon, env)
     if spec.kind == AgentKind.MPC and spec.horizon is not None:
         from agents.mpc import MPCAgent  # CasADi: imported only when an MPC column runs
 
         return MPCAgent.from_env(env, horizon=spec.horizon)
     raise ValueError(f"make_agent cannot build {spec!r}; policies are loaded with load_policy, MPCs need a horizon")
+
+
+def _plant_mpc(plant: str, horizon: int, env: gym.Env) -> Controller:
+    """The plant-aware MPC: ``"oracle"`` (true plant each episode) or ``"robust"`` (design values).
+
+    The robust model takes the delay and motor time constant of ``env.unwrapped.config.plant``:
+    design constants of the control loop and the drive, the same in every episode, not the
+    per-episode truth.
+    """
+    from agents.mpc_plant import PlantMPCAgent, robust_plant  # CasADi: only when an MPC column runs
+
+    if plant == "oracle":
+        from harness.oracle import OracleAgent
+
+        return OracleAgent(PlantMPCAgent.from_env(env, horizon=horizon), env)
+    if plant == "robust":
+        cfg = env.unwrapped.config  # type: ignore[attr-defined]
+        return PlantMPCAgent.from_env(env, horizon=horizon, plant=robust_plant(cfg.plant, cfg.robot))
+    raise ValueError(f"unknown MPC plant model {plant!r}; valid: oracle, robust")
 
 
 def load_policy(spec: AgentSpec) -> Controller:
