@@ -282,6 +282,7 @@ class PlantMPCAgent(MPCAgent):
         settings = MPCSettings() if settings is None else settings
         self._robot: RobotParams = env.unwrapped.config.robot
         self._plant = self._checked(PlantModel() if plant is None else plant, settings)
+        self._structure = self._shape(self._plant, env.unwrapped.config.dt)
         self._queue: deque[float] = deque()
         self._motor: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._plant_models: dict[tuple[int, _Structure | None], tuple[Any, _Model]] = {}
@@ -339,18 +340,15 @@ class PlantMPCAgent(MPCAgent):
         if self.settings.solver != "sqp" and not plant.is_nominal(self._robot):
             raise ValueError(f"PlantMPCAgent needs MPCSettings.solver 'sqp', got {self.settings.solver!r}")
         self._plant = plant
+        self._structure = self._shape(plant, self._env.config.dt)
         self.reset()
 
-    @property
-    def _structure(self) -> _Structure | None:
+    def _shape(self, plant: PlantModel, dt: float) -> _Structure | None:
         """The NLP's shape, None for the nominal model (then :class:`MPCAgent`'s own NLP)."""
-        if self._plant.is_nominal(self._robot):
+        if plant.is_nominal(self._robot):
             return None
-        return _Structure(self._plant.delay_steps, lag_factors(self._lag_settings, self._env.config.dt))
-
-    @property
-    def _lag_settings(self) -> Perturbation:
-        return Perturbation(motor_time_constant=self._plant.motor_time_constant)
+        lag = lag_factors(Perturbation(motor_time_constant=plant.motor_time_constant), dt)
+        return _Structure(plant.delay_steps, lag)
 
     @property
     def n_inputs(self) -> int:

@@ -58,7 +58,8 @@ def episode(env: gym.Env, agent, seed: int) -> dict[str, float]:
         "steps": steps,
         "off_path": bool(info.get("off_path")),
         "failures": stats["failures"],
-        "solve_ms": getattr(agent, "solve_times_ms", np.array([])).tolist(),
+        "solve_ms": agent.solve_times_ms.tolist(),
+        "solve_cpu_ms": list(agent._solve_cpu_ms),  # the thread's CPU time: without time lost to other jobs
     }
 
 
@@ -76,9 +77,13 @@ def main() -> None:
     first, stop = (int(v) for v in a.seeds.split(":"))
     names = [n for n in a.agents.split(",") if n]
     names += [f"MPC{a.horizon}-robust@{m}" for m in a.margins.split(",") if m]
-    print(f"preset {a.preset}, seeds {first}..{stop - 1}, {a.seconds:g} s episodes, pid load {os.getloadavg()}")
-    print("| path | agent | mean cost | violation steps (mean) | off path | failures | solve ms median | p99 |")
-    print("|---|---|---|---|---|---|---|---|")
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    print(f"preset {a.preset}, seeds {first}..{stop - 1}, {a.seconds:g} s episodes, load average {load}")
+    print(
+        "| path | agent | mean cost | violation steps (mean) | off path | failures "
+        "| solve ms median | p99 | CPU ms median | CPU p99 |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for path in a.paths.split(","):
         for name in names:
             env = gym.make(
@@ -92,11 +97,13 @@ def main() -> None:
             t0 = time.perf_counter()
             rows = [episode(env, agent, seed) for seed in range(first, stop)]
             times = np.concatenate([np.asarray(r["solve_ms"], dtype=float) for r in rows])
+            cpu = np.concatenate([np.asarray(r["solve_cpu_ms"], dtype=float) for r in rows])
             print(
                 f"| {path} | {name} | {np.mean([r['cost'] for r in rows]):.3f} "
                 f"| {np.mean([r['violations'] for r in rows]):.1f} "
                 f"| {sum(r['off_path'] for r in rows)} | {sum(r['failures'] for r in rows)} "
-                f"| {np.median(times):.2f} | {np.percentile(times, 99):.2f} |"
+                f"| {np.median(times):.2f} | {np.percentile(times, 99):.2f} "
+                f"| {np.median(cpu):.2f} | {np.percentile(cpu, 99):.2f} |"
                 f"  ({time.perf_counter() - t0:.0f} s)",
                 flush=True,
             )

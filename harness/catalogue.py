@@ -12,15 +12,16 @@ TP<p>  constant u_ref                                              priority, p/1
 MPC3   ``MPCAgent.from_env(env, horizon=3)``                       clip
 MPC15  ``MPCAgent.from_env(env, horizon=15)``                      clip
 MPC<h> MPC with horizon h                                          clip
-MPC15-oracle ``PlantMPCAgent`` given the episode's true plant      clip
-             (``harness.oracle.OracleAgent``; an upper bound)
-MPC15-robust ``PlantMPCAgent`` with the known delay and motor lag,  clip
-             nominal traction and L_w, a tightened wheel limit
-MPC<h>-oracle, MPC<h>-robust: the same with horizon h
 FS     ``FeasibleSpeedAgent`` (largest feasible u_R, capped)       clip
 PPO    ``PolicyAgent.load(models/ppo_omr.zip)``                    clip
 BC     ``PolicyAgent.load(models/bc_omr.zip)``                     clip
 ====== =========================================================== ===============
+
+``MPC<h>-oracle`` and ``MPC<h>-robust`` (clip) are ``agents.mpc_plant.PlantMPCAgent``, the
+MPC whose horizon predicts through a plant model: the oracle is handed each episode's true
+plant (``harness.oracle.OracleAgent``, an upper bound), the robust one the known delay and
+motor lag, nominal traction and L_w and a tightened wheel limit (docs/mpc.md, "The
+plant-aware MPC").  On the nominal robot both are ``MPC<h>`` exactly.
 
 The constant-speed columns are *defined* by their saturation strategy; a saturation
 override (:func:`parse_saturation`) applies to the agents whose strategy is a setting
