@@ -32,7 +32,7 @@ from __future__ import annotations
 import functools
 import math
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any, NamedTuple
 
 import casadi as ca
@@ -520,6 +520,4 @@ class PlantMPCAgent(MPCAgent):
 
     def with_settings(self, **changes) -> PlantMPCAgent:
         """A new agent for the same env and plant model with some settings changed."""
-        from dataclasses import replace
-
         return PlantMPCAgent(self._env, replace(self.settings, **changes), self._plant)
