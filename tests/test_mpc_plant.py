@@ -258,3 +258,15 @@ def test_the_catalogue_names_the_plant_aware_mpcs():
     robust = make_agent(agent_spec("MPC15-ROBUST", None, "models"), env)
     assert isinstance(oracle, OracleAgent) and isinstance(robust, PlantMPCAgent)
     assert robust.plant == robust_plant(PRESETS[PerturbationPreset.REALISTIC], env.unwrapped.config.robot)
+
+
+def test_solve_and_with_settings_keep_the_plant_model():
+    env = gym.make(ENV_ID, perturbation=PLANTS["all"])
+    _, info = env.reset(seed=0)
+    plant = true_plant(info, env.unwrapped.config)
+    agent = PlantMPCAgent.from_env(env, horizon=5, plant=plant, jit=False).with_settings(horizon=6)
+    assert agent.plant == plant and agent.horizon == 6 and agent.n_inputs == 4
+    sol = agent.solve(info["pose"], info["s"])
+    assert sol.success and sol.u.shape == (4,)
+    wheels = agent.predict(info["pose"], info["s"], sol.u)["wheel_speeds"]
+    assert np.max(np.abs(wheels)) <= plant.q_max * (1 + 1e-9)  # the believed (here: true) limit
