@@ -133,8 +133,8 @@ class PlantModel:
 ROBUST_MARGINS: dict[PerturbationPreset, float] = {
     PerturbationPreset.NOMINAL: 0.0,
     PerturbationPreset.MILD: 0.025,
-    PerturbationPreset.REALISTIC: 0.06,
-    PerturbationPreset.HARSH: 0.105,
+    PerturbationPreset.REALISTIC: 0.09,
+    PerturbationPreset.HARSH: 0.18,
 }
 
 
