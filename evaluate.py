@@ -123,7 +123,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "realistic or harsh, comma-separated for several. Writes the robustness table (robustness_table.md / "
         ".json): per agent the episode cost on the true state, position MSE, travel, steps with a commanded "
         "wheel over the TRUE limit and the MPC solve times (mean ± std over --seeds), and the episode cost "
-        "paired with --reference on the nominal robot (mean difference, 95 %% CI, relative %%). With --sweep: "
+        "paired with --reference on the same robot and seeds (mean difference, 95 %% CI, relative %%). With --sweep: "
         "the one preset to scale. Default: Table 1 on the nominal robot (the sweep: realistic, whose scale 2 is "
         "about harsh)",
     )
@@ -139,9 +139,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--reference",
         metavar="AGENT",
         default=None,
-        help="the reference agent: the robustness table pairs every agent with it on the nominal robot (default "
-        "MPC15); the sweep divides every episode cost by its cost at the same scale and seed (default "
-        "MPC15-oracle when the catalogue has it, else MPC15)",
+        help="the reference agent: the robustness table pairs every agent with it on the same robot and seeds "
+        "(default MPC15, the nominal-model MPC); the sweep divides every episode cost by its cost at the same "
+        "scale and seed (default MPC15-oracle when the catalogue has it, else MPC15)",
     )
     parser.add_argument(
         "--sweep",

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
@@ -38,6 +39,8 @@ R = TypeVar("R")
 #: The address that starts a private Ray instance on this machine for the run.
 LOCAL = "local"
 POLL_SECONDS = 0.1  # how often the driver wakes while the tasks run (Ctrl-C lands then)
+#: How long to wait for a TCP connection to an explicit head address before giving up.
+PROBE_SECONDS = 5.0
 
 
 #: Ray's switch that, off, keeps a single-machine instance on 127.0.0.1.
@@ -84,10 +87,35 @@ def runtime_env() -> dict[str, Any]:
     return {"py_modules": folders, "env_vars": threads}
 
 
+def _probe(address: str) -> None:
+    """Fail fast when nothing listens at an explicit ``host:port`` (Ray itself retries for minutes).
+
+    ``"auto"`` and ``"local"`` are left to Ray.
+
+    Raises:
+        ClusterError: the address has no port, or no server accepts a connection there.
+    """
+    if address in (LOCAL, "auto"):
+        return
+    where = address.removeprefix("ray://")
+    host, sep, port = where.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise ClusterError(f"cannot reach Ray at {address!r}: expected auto, local or HOST:PORT (e.g. 127.0.0.1:6379)")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=PROBE_SECONDS):
+            pass
+    except OSError as exc:
+        raise ClusterError(
+            f"cannot start or reach Ray at {address!r}: nothing accepts connections at {host}:{port} "
+            f"({exc.strerror or type(exc).__name__}); is `ray start --head` running there?"
+        ) from None
+
+
 def _connect(ray: Any, address: str, workers: int) -> bool:
     """Start or join Ray unless this process already has; whether it did."""
     if ray.is_initialized():
         return False
+    _probe(address)
     options: dict[str, Any] = {"logging_level": logging.ERROR, "log_to_driver": False, "runtime_env": runtime_env()}
     if address == LOCAL:
         options.update(num_cpus=max(1, workers), include_dashboard=False)

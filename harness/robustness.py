@@ -6,9 +6,10 @@ wheel speeds exceeded the TRUE wheel limit.  Two reports (docs/robustness.md,
 "Robustness evaluation"):
 
 - the table (:func:`write_table`): per path and perturbation, every agent's mean and sample std over
-  the seeds, and a paired comparison of its episode cost with a reference agent (MPC15)
-  on the nominal robot over the same seeds: the mean difference with its 95 % confidence
-  interval (Student's t on the paired differences) and the relative difference in %.
+  the seeds, and a paired comparison of its episode cost with a reference agent (MPC15, the
+  MPC with the nominal model: what a user would deploy) on the same robot and the same
+  seeds: the mean difference with its 95 % confidence interval (Student's t on the paired
+  differences) and the relative difference in %.
 - the sweep (:func:`write_sweep`): one preset at scales 0..2; per agent and scale the episode cost
   divided by the reference agent's at the same scale and seed, and the violation rate
   (violations / steps), each as the median and the 25-75 % band over the seeds.
@@ -59,7 +60,7 @@ __all__ = [
 DEFAULT_SCALES = tuple(0.25 * i for i in range(9))
 #: The numbers each cell reports (mean and std over seeds), from the metrics or the agent's stats.
 REPORTED = ("episode_cost", "mse_position", "travel_distance", "saturated_steps", "solve_ms_median", "solve_ms_p99")
-#: The table's reference: this agent on the nominal robot.
+#: The table's reference: this agent (the nominal model) on the same perturbed robot and seeds.
 TABLE_REFERENCE = "MPC15"
 #: The sweep's preferred reference, when the catalogue has it.
 ORACLE = "MPC15-oracle"
@@ -81,8 +82,6 @@ class Condition:
         return self.preset if self.scale == 1.0 else f"{self.preset} x{self.scale:g}"
 
 
-NOMINAL = Condition("nominal", 1.0)
-
 
 @dataclass(frozen=True)
 class RobustnessConfig:
@@ -93,8 +92,7 @@ class RobustnessConfig:
             perturbation are replaced per cell).
         paths: (env path, label) of every path.
         conditions: the perturbations, in order.
-        reference: the reference agent (the table: on the nominal robot; the sweep: at the
-            same scale).
+        reference: the reference agent, run on the same robot (preset and scale) and seeds.
         sweep: whether this is a sweep over ``conditions``' scales.
     """
 
@@ -270,8 +268,8 @@ class _Cell:
 
 def _cells(config: RobustnessConfig) -> list[_Cell]:
     cells = [_Cell(p, c, s) for p in config.paths for c in config.conditions for s in config.base.agents]
-    if not config.sweep:  # the table pairs every cell with the reference on the nominal robot
-        cells += [_Cell(p, NOMINAL, config.reference) for p in config.paths]
+    # every cell is paired with the reference on the same path, robot and seeds
+    cells += [_Cell(p, c, config.reference) for p in config.paths for c in config.conditions]
     unique: dict[tuple[str, Condition, str], _Cell] = {}
     for cell in cells:
         unique.setdefault((cell.path[1], cell.condition, cell.spec.name), cell)
@@ -309,7 +307,7 @@ def table_document(run: RobustnessRun, command: str = "", elapsed_s: float = 0.0
     for (path, cond, name), episodes in run.cells.items():
         row = {"path": path, "perturbation": cond.preset, "perturbation_scale": cond.scale, "agent": name}
         row.update(cell_summary(episodes))
-        base = run.cells[(path, NOMINAL, ref)]
+        base = run.cells[(path, cond, ref)]
         row["paired_vs_reference"] = {
             key: paired_difference(_values(episodes, key) or [], _values(base, key) or [])
             for key in ("episode_cost", "mse_position")
@@ -318,7 +316,7 @@ def table_document(run: RobustnessRun, command: str = "", elapsed_s: float = 0.0
     return {
         "run_id": run_id,
         "kind": "robustness table",
-        "reference": {"agent": ref, "perturbation": "nominal"},
+        "reference": {"agent": ref, "perturbation": "same as the row"},
         "seeds": config.base.seeds,
         "episode_seconds": config.base.episode_seconds,
         "steps": config.base.steps,
@@ -367,12 +365,12 @@ def format_table(doc: dict[str, Any]) -> str:
     wanted = {(p["preset"], p["scale"]) for p in doc["perturbations"]}
     for (path, preset, scale), rows in groups.items():
         if (preset, scale) not in wanted:
-            continue  # the reference's own nominal cell, when nominal is not asked for
+            continue
         title = preset if scale == 1.0 else f"{preset} at scale {scale:g}"
         md += [
             f"### {path}, {title}",
             "",
-            f"| Agent | Episode cost | Δ cost vs nominal {ref} [95 % CI] | Δ cost % [95 % CI] | MSE position (m²) "
+            f"| Agent | Episode cost | Δ cost vs {ref} [95 % CI] | Δ cost % [95 % CI] | MSE position (m²) "
             "| Travel (m) | Violations (steps) | Solve median (ms) | Solve p99 (ms) | Ended early |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
@@ -384,11 +382,7 @@ def format_table(doc: dict[str, Any]) -> str:
                 f"{_mean_std(row, 'saturated_steps', 1)} | {_mean_std(row, 'solve_ms_median', 2)} | "
                 f"{_mean_std(row, 'solve_ms_p99', 2)} | {row['terminated_episodes']}/{row['n']} |"
             )
-        key = (path, ref, "nominal", 1.0)
-        base = next(
-            r for r in doc["cells"] if (r["path"], r["agent"], r["perturbation"], r["perturbation_scale"]) == key
-        )
-        md += ["", f"Reference: {ref} on the nominal robot, episode cost {_mean_std(base, 'episode_cost', 3)}.", ""]
+        md += ["", f"Paired with {ref} on this robot and these seeds.", ""]
     return "\n".join(md)
 
 
@@ -404,7 +398,7 @@ def _setup_text(doc: dict[str, Any]) -> str:
         "Every number is on the true state (info['truth']): episode cost (the sum of the stage costs on the "
         "true errors), position MSE from the true errors, travel s(T) - s(0), violations = steps whose "
         "commanded wheel speeds exceeded the TRUE wheel limit. The paired comparison is against the "
-        f"reference on the nominal robot over the same seeds: mean difference with its 95 % confidence "
+        f"reference agent on the same robot and the same seeds: mean difference with its 95 % confidence "
         "interval (Student's t on the paired differences), and relative to the reference's mean. An episode "
         "that left the path ended early (its cost covers fewer steps)."
     )

@@ -8,6 +8,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -144,34 +145,36 @@ def test_cli_robustness_table(table_run):
     assert proc.returncode == 0, proc.stderr
     assert sorted(p.name for p in out.iterdir()) == ["robustness_table.json", "robustness_table.md"]
     doc = json.loads((out / "robustness_table.json").read_text())
-    assert doc["reference"] == {"agent": "VC", "perturbation": "nominal"}
+    assert doc["reference"] == {"agent": "VC", "perturbation": "same as the row"}
     cells = {(c["path"], c["perturbation"], c["agent"]): c for c in doc["cells"]}
     assert set(cells) == {
         (p, c, a) for p in ("eight", "random") for c in ("nominal", "realistic") for a in ("VC", "FS")
     }
-    for (path, _, _), cell in cells.items():
+    for (path, condition, _), cell in cells.items():
         cost = cell["episode_cost"]
         assert cell["n"] == 3 and len(cost["values"]) == 3 and cell["steps"] == [40, 40, 40]
         assert cost["mean"] == pytest.approx(np.mean(cost["values"]))
         assert cost["std"] == pytest.approx(np.std(cost["values"], ddof=1))
-        ref = cells[(path, "nominal", "VC")]["episode_cost"]["values"]
+        ref = cells[(path, condition, "VC")]["episode_cost"]["values"]  # the same robot and seeds
         expected = paired_difference(cost["values"], ref)
         assert cell["paired_vs_reference"]["episode_cost"] == json.loads(json.dumps(expected))
         assert {"mse_position", "travel_distance", "saturated_steps"} <= set(cell)
-    nominal_vc = cells[("eight", "nominal", "VC")]["paired_vs_reference"]["episode_cost"]
-    assert nominal_vc["mean_difference"] == 0.0 and nominal_vc["ci95"] == [0.0, 0.0]
+    for condition in ("nominal", "realistic"):  # the reference against itself
+        own = cells[("eight", condition, "VC")]["paired_vs_reference"]["episode_cost"]
+        assert own["mean_difference"] == 0.0 and own["ci95"] == [0.0, 0.0]
+    fs = cells[("eight", "realistic", "FS")]["paired_vs_reference"]["episode_cost"]
+    assert fs["mean_difference"] != 0.0
     perturbed = cells[("eight", "realistic", "VC")]["episode_cost"]["values"]
     assert perturbed != cells[("eight", "nominal", "VC")]["episode_cost"]["values"]
     md = (out / "robustness_table.md").read_text()
     for title in ("### eight, nominal", "### eight, realistic", "### random, nominal", "### random, realistic"):
         assert title in md and title in proc.stdout
-    assert "Δ cost vs nominal VC [95 % CI]" in md and f"Run: `{doc['run_id']}`" in md
-    ref = cells[("random", "nominal", "VC")]["episode_cost"]
-    assert f"Reference: VC on the nominal robot, episode cost {ref['mean']:.3f} ± {ref['std']:.3f}." in md
+    assert "Δ cost vs VC [95 % CI]" in md and f"Run: `{doc['run_id']}`" in md
+    assert "Paired with VC on this robot and these seeds." in md
 
 
 @pytest.mark.slow  # builds an MPC (CasADi): about 8 s
-def test_cli_robustness_default_reference_is_nominal_mpc15(tmp_path):
+def test_cli_robustness_default_reference_is_mpc15_on_the_same_robot(tmp_path):
     if not HAS_MPC:
         pytest.skip("agents.mpc is not installed")
     out = tmp_path / "out"
@@ -179,7 +182,7 @@ def test_cli_robustness_default_reference_is_nominal_mpc15(tmp_path):
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "robustness_table.json").read_text())
     assert doc["reference"]["agent"] == "MPC15" and doc["seeds"] == 0
-    assert [(c["agent"], c["perturbation"]) for c in doc["cells"]] == [("VC", "mild"), ("MPC15", "nominal")]
+    assert [(c["agent"], c["perturbation"]) for c in doc["cells"]] == [("VC", "mild"), ("MPC15", "mild")]
     mild = doc["cells"][0]
     assert mild["n"] == 1 and mild["paired_vs_reference"]["episode_cost"]["ci95"] is None
 
@@ -370,15 +373,19 @@ def test_ray_cluster_not_running_is_exit_1(tmp_path):
     if not HAS_RAY:
         pytest.skip("ray is not installed")
     out = tmp_path / "never"
+    with socket.socket() as probe:  # a loopback port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
     env = {**os.environ, "RAY_ADDRESS": "", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
     proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--agents", "VC", "--episode-seconds", "1", "--ray-address", "auto",
-         "--out", str(out)],
+        [sys.executable, str(SCRIPT), "--agents", "VC", "--episode-seconds", "1", "--ray-address",
+         f"127.0.0.1:{port}", "--out", str(out)],
         cwd=ROOT, capture_output=True, text=True, timeout=120, env={**env, "TMPDIR": str(tmp_path)},
     )  # fmt: skip
     assert proc.returncode == 1, proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("evaluate.py: error: cannot start or reach Ray at 'auto'") and "nothing written" in last
+    assert last.startswith(f"evaluate.py: error: cannot start or reach Ray at '127.0.0.1:{port}'"), last
+    assert "nothing accepts connections" in last and "nothing written" in last
     assert not out.exists()
 
 
