@@ -82,7 +82,6 @@ class Condition:
         return self.preset if self.scale == 1.0 else f"{self.preset} x{self.scale:g}"
 
 
-
 @dataclass(frozen=True)
 class RobustnessConfig:
     """A validated robustness run (:func:`build_robustness`).
