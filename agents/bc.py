@@ -18,9 +18,10 @@ quick tests).
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, SupportsFloat
 
@@ -48,6 +49,7 @@ __all__ = [
     "make_expert",
     "make_path_spec",
     "make_task_env",
+    "worker_pool",
 ]
 
 if TYPE_CHECKING:
@@ -272,6 +274,21 @@ def _rollout(job: _Job) -> Demonstrations:
     )
 
 
+@contextlib.contextmanager
+def worker_pool(workers: int) -> Iterator[Any]:
+    """Worker processes for several :func:`collect` calls (None for ``workers`` <= 1).
+
+    The workers keep their envs and experts (the MPC's compiled model, a few seconds of C
+    compilation per path and process) from one call to the next, so the demonstrations and
+    the DAgger rounds of a run compile each path's model once per process, not once per call.
+    """
+    if workers <= 1:
+        yield None
+        return
+    with mp.get_context("spawn").Pool(workers, initializer=_worker_setup) as pool:
+        yield pool
+
+
 def collect(
     tasks: list[Task],
     expert: str | Expert = Expert.MPC15,
@@ -282,6 +299,7 @@ def collect(
     gamma: float = 0.99,
     return_horizon: int = 300,
     env_kwargs: dict[str, Any] | None = None,
+    pool: Any = None,
 ) -> Demonstrations:
     """Roll out ``tasks`` in ``workers`` processes and return the expert-labelled samples.
 
@@ -297,6 +315,8 @@ def collect(
         gamma: discount of the returns-to-go.
         return_horizon: steps at the end of a cut-off episode whose return-to-go is unknown (NaN).
         env_kwargs: further keyword arguments of the env (``wheel_penalty``).
+        pool: the processes of :func:`worker_pool` to run in (None: ``workers`` new ones, or
+            this process for ``workers`` <= 1).
 
     Returns:
         The samples of every task, in task order (``episode_costs``: one per task).
@@ -305,12 +325,14 @@ def collect(
         _Job(t, Expert.parse(expert), observation, dict(env_kwargs or {}), learner, guard, gamma, return_horizon)
         for t in tasks
     ]
-    if workers <= 1:
+    chunksize = max(1, len(jobs) // (4 * workers))
+    if pool is not None:
+        results = pool.map(_rollout, jobs, chunksize=chunksize)
+    elif workers <= 1:
         results = [_rollout(job) for job in jobs]
     else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_worker_setup) as pool:
-            results = pool.map(_rollout, jobs, chunksize=max(1, len(jobs) // (4 * workers)))
+        with worker_pool(workers) as own:
+            results = own.map(_rollout, jobs, chunksize=chunksize)
     return Demonstrations.concatenate(results)
 
 

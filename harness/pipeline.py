@@ -40,7 +40,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.bc import Demonstrations, Task, collect, fit_policy, make_path_spec
+from agents.bc import Demonstrations, Task, collect, fit_policy, make_path_spec, worker_pool
 from agents.policy import PolicyAgent, numpy_mlp, save_policy
 from harness.callbacks import EvaluateAgainstMPC, PeriodicCheckpoint, ProgressBar
 from harness.files import write_text_atomic
@@ -167,9 +167,14 @@ def behaviour_cloning(model: PPO, options: TrainOptions) -> dict[str, Any]:
     Returns:
         The record stored with ``bc_omr.zip`` (sample counts, losses, learner costs).
     """
+    with worker_pool(options.workers) as pool:  # one set of processes: each compiles the MPC once per path
+        return _behaviour_cloning(model, options, pool)
+
+
+def _behaviour_cloning(model: PPO, options: TrainOptions, pool: Any) -> dict[str, Any]:
     t0 = time.perf_counter()
     demo = tasks(options, options.bc_episodes, DEMO_SEED + 1000 * options.seed)
-    data = _collect(options, demo)
+    data = _collect(options, demo, pool=pool)
     _say(
         f"demonstrations: {len(demo)} {options.expert.value} episodes, {len(data)} samples, "
         f"{time.perf_counter() - t0:.1f} s"
@@ -183,7 +188,7 @@ def behaviour_cloning(model: PPO, options: TrainOptions) -> dict[str, Any]:
     for r in range(options.dagger_rounds):
         t0 = time.perf_counter()
         visited = tasks(options, options.dagger_episodes, DAGGER_SEED + 10_000 * r + 1000 * options.seed)
-        new = _collect(options, visited, learner=model)
+        new = _collect(options, visited, learner=model, pool=pool)
         data = Demonstrations.concatenate([data, new])
         # DAgger's learner returns are those of the learner, not the expert: no value targets.
         data.returns[-len(new) :] = np.nan
@@ -196,7 +201,7 @@ def behaviour_cloning(model: PPO, options: TrainOptions) -> dict[str, Any]:
     return record
 
 
-def _collect(options: TrainOptions, jobs: list[Task], learner: PPO | None = None) -> Demonstrations:
+def _collect(options: TrainOptions, jobs: list[Task], learner: PPO | None = None, pool: Any = None) -> Demonstrations:
     return collect(
         jobs,
         options.expert,
@@ -206,6 +211,7 @@ def _collect(options: TrainOptions, jobs: list[Task], learner: PPO | None = None
         guard=options.guard,
         gamma=options.gamma,
         env_kwargs={"wheel_penalty": options.wheel_penalty},
+        pool=pool,
     )
 
 
@@ -214,6 +220,8 @@ def _fit(model: PPO, options: TrainOptions, data: Demonstrations, seed: int) -> 
         model.policy,
         data,
         epochs=options.bc_epochs,
+        batch_size=options.bc_batch_size,
+        lr=options.bc_learning_rate,
         seed=seed,
         label_margin=options.label_margin,
         limit_weight=options.limit_weight,

@@ -202,7 +202,7 @@ class TrainOptions:
     """
 
     total_timesteps: int = field(
-        default=100_000,
+        default=50_000,
         metadata=_doc(
             "PPO environment steps in all (0: behaviour cloning only); with --resume, the new total "
             "(default there: the run's own)",
@@ -238,10 +238,15 @@ class TrainOptions:
     bc_episodes: int = field(
         default=120, metadata=_doc("expert demonstration episodes (0: PPO from scratch)", non_negative_int)
     )
-    bc_steps: int = field(default=600, metadata=_doc("steps per demonstration episode", positive_int))
+    bc_steps: int = field(default=400, metadata=_doc("steps per demonstration episode", positive_int))
     bc_epochs: int = field(default=80, metadata=_doc("epochs of the supervised fit (each round)", positive_int))
+    bc_batch_size: int = field(default=256, metadata=_doc("samples per Adam step of the supervised fit", positive_int))
+    bc_learning_rate: float = field(
+        default=2e-3,
+        metadata=_doc("initial Adam learning rate of the supervised fit (cosine decay to 0)", positive_float),
+    )
     label_margin: float = field(
-        default=0.015,
+        default=0.01,
         metadata=_doc(
             "BC/DAgger labels min(expert u_R, (1 - label_margin) * largest feasible u_R): the fit's error "
             "then lands inside the wheel limit where the expert rides it (0: the expert's own u_R)",
@@ -249,7 +254,7 @@ class TrainOptions:
         ),
     )
     limit_weight: float = field(
-        default=100.0,
+        default=300.0,
         metadata=_doc(
             "weight of a one-sided BC penalty max(0, u_R - largest feasible u_R)^2 on the network's output",
             non_negative_float,
@@ -313,7 +318,7 @@ class TrainOptions:
     eval_freq: int = field(
         default=25_000, metadata=_doc("PPO steps between evaluations against MPC15 on the paper scenario", positive_int)
     )
-    checkpoint_freq: int = field(default=100_000, metadata=_doc("PPO steps between checkpoints", positive_int))
+    checkpoint_freq: int = field(default=25_000, metadata=_doc("PPO steps between checkpoints", positive_int))
     output_dir: str = field(default="runs", metadata=_doc("parent directory of the run directory", _folder))
     resume: str | None = field(
         default=None,
@@ -370,6 +375,7 @@ class TrainOptions:
         if unknown:
             raise OptionsError(unknown[0], f"unknown options {unknown}")
         legacy = {"ppo_guard": saved.get("guard", True), "activation": "tanh", "label_margin": 0.0, "limit_weight": 0.0}
+        legacy |= {"bc_batch_size": 256, "bc_learning_rate": 1e-3}
         return cls(**{**legacy, **saved})
 
     @staticmethod
