@@ -124,6 +124,24 @@ def test_policy_agent_rejects_a_zip_without_metadata(tmp_path):
         PolicyAgent.load(tmp_path / "plain.zip")
 
 
+@pytest.mark.slow
+def test_a_worker_pool_kept_across_collects_gives_the_samples_of_one_process():
+    from agents.bc import Task, collect, worker_pool
+
+    demo = [Task("eight", 100_000 + k, 60) for k in range(3)] + [Task("circle:0.7", 100_010, 60)]
+    again = [Task("random", 100_020 + k, 60) for k in range(3)]
+    serial = [collect(tasks, expert="feasible", workers=1) for tasks in (demo, again)]
+    with worker_pool(2) as pool:
+        pooled = [collect(tasks, expert="feasible", workers=2, pool=pool) for tasks in (demo, again)]
+    for a, b in zip(serial, pooled, strict=True):
+        np.testing.assert_array_equal(a.observations, b.observations)
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(a.limits, b.limits)
+        np.testing.assert_array_equal(a.episode_costs, b.episode_costs)
+    with worker_pool(1) as none:
+        assert none is None
+
+
 def test_behaviour_cloning_reduces_the_loss_on_the_demonstrations():
     from stable_baselines3 import PPO
 
@@ -202,7 +220,15 @@ def test_args_validate_the_new_options():
     args = parse_args(["--label-margin", "0.03", "--activation", "tanh", "--ppo-guard", "--limit-weight", "2"])
     assert (args.label_margin, args.activation, args.ppo_guard, args.limit_weight) == (0.03, "tanh", True, 2.0)
     args.validate()
-    for bad in ({"activation": "gelu"}, {"label_margin": -0.1}, {"label_margin": 1.0}, {"limit_weight": -1.0}):
+    bad_values = (
+        {"activation": "gelu"},
+        {"label_margin": -0.1},
+        {"label_margin": 1.0},
+        {"limit_weight": -1.0},
+        {"bc_batch_size": 0},
+        {"bc_learning_rate": 0.0},
+    )
+    for bad in bad_values:
         with pytest.raises(ValueError):
             TrainOptions(**bad)
 
@@ -219,9 +245,9 @@ def test_shipped_model_against_mpc15_on_the_paper_scenario():
     for guard in (True, False):
         policy = paper_episode(PolicyAgent.load(SHIPPED, guard=guard), agent.observation)
         assert policy["steps"] == 1200 and not policy["terminated"]
-        assert policy["cost"] <= 1.02 * mpc["cost"], (guard, policy)
+        assert policy["cost"] <= 1.01 * mpc["cost"], (guard, policy)
         assert policy["travel"] >= 0.97 * mpc["travel"], (guard, policy)
-        assert policy["saturated"] <= 0.01 * policy["steps"], (guard, policy)
+        assert policy["saturated"] == 0, (guard, policy)
 
 
 # ----------------------------------------------------------------------------- the command line
@@ -286,7 +312,7 @@ def test_help_lists_every_option_with_its_default(capsys):
     for name in TrainOptions.__dataclass_fields__:
         if name != "extra":
             assert "--" + name.replace("_", "-") in text
-    assert "(default: 100000)" in text and "(default: 64 64)" in text and "(default: mpc15)" in text
+    assert "(default: 50000)" in text and "(default: 64 64)" in text and "(default: mpc15)" in text
     assert "--no-guard" in text
 
 
@@ -298,9 +324,11 @@ def test_options_round_trip_through_args_json_and_read_legacy_runs():
     saved = json.loads(json.dumps(options.to_json()))
     assert saved["paths"] == "circles" and saved["net_arch"] == [32, 16]
     assert TrainOptions.from_json(saved) == options
-    legacy = {k: v for k, v in saved.items() if k not in ("activation", "label_margin", "limit_weight", "ppo_guard")}
+    added = ("activation", "label_margin", "limit_weight", "ppo_guard", "bc_batch_size", "bc_learning_rate")
+    legacy = {k: v for k, v in saved.items() if k not in added}
     old = TrainOptions.from_json(legacy)
     assert (old.activation, old.label_margin, old.limit_weight, old.ppo_guard) == ("tanh", 0.0, 0.0, True)
+    assert (old.bc_batch_size, old.bc_learning_rate) == (256, 1e-3)
 
 
 def _fake_run(tmp_path, total, steps, **changes):
