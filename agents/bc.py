@@ -11,7 +11,10 @@
 
 An episode is a :class:`Task`: a path spec (``"eight"``, ``"circle"``, ``"circle:R"`` for a
 circle of radius R m, ``"random"``), a reset seed (the env's random start and, on
-``"random"``, its curve) and a length in steps.  Experts (:class:`Expert`): ``"mpc15"``
+``"random"``, its curve), a length in steps and optionally the episode's own env arguments
+(a perturbation and its scale, for domain randomisation).  ``history=D`` builds every env
+with ``observation="extended"`` behind :class:`omr_gym.history.CommandHistory` (the
+``"extended+history"`` policies of :mod:`agents.policy`).  Experts (:class:`Expert`): ``"mpc15"``
 (``agents.mpc``, horizon 15), ``"mpc3"``, and ``"feasible"`` (the closed-form baseline, for
 quick tests).
 """
@@ -31,8 +34,10 @@ from agents.constant import FeasibleSpeedAgent
 from agents.policy import forward
 from omr_gym import ENV_ID
 from omr_gym.choices import Choice
+from omr_gym.closed_loop import make_env_path
 from omr_gym.controller import Controller
 from omr_gym.guard import GuardedAgent
+from omr_gym.history import CommandHistory
 from omr_gym.paths import Circle
 from omr_gym.rollout import rollout
 
@@ -62,11 +67,12 @@ Layers = list[tuple[np.ndarray, np.ndarray, str]]
 
 @dataclass(frozen=True)
 class Task:
-    """One episode: path spec, reset seed, length in steps."""
+    """One episode: path spec, reset seed, length in steps, the episode's own env arguments."""
 
     path: str
     seed: int
     steps: int
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
 
 
 @dataclass
@@ -218,9 +224,38 @@ class _Job:
     guard: bool
     gamma: float
     return_horizon: int
+    history: int = 0
+    expert_wrapper: Callable[[Controller, gym.Env], Controller] | None = None
+    action_noise: float = 0.0
+
+
+class NoisyExpert:
+    """The driver of a demonstration with action noise: the labeller's label plus N(0, sigma^2).
+
+    What the expert would do is still the label; the robot is driven off the expert's own
+    path a little (DART), so that the commands sent, which an ``"extended+history"``
+    policy observes, are not the labels themselves.
+    """
+
+    def __init__(self, labeller: LabellingAgent, sigma: float, seed: int, u_max: float) -> None:
+        self.labeller, self.sigma, self.u_max = labeller, float(sigma), float(u_max)
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        """Nothing to reset (the generator runs on over the episode)."""
+
+    def act(self, observation: np.ndarray, info: dict[str, Any]) -> float:
+        """The last label plus noise, clipped to [0, u_max]."""
+        u = self.labeller.labels[-1] + self.sigma * float(self.rng.standard_normal())
+        return min(max(u, 0.0), self.u_max)
 
 
 _CACHE: dict[tuple[Any, ...], tuple[RewardLog, Controller]] = {}
+#: Per worker: one Path object per task path spec, and one expert per path spec, expert and
+#: observation, shared by the envs of every perturbation (the MPC plans with the nominal
+#: model; its compiled model is cached per Path object, so compiling it once per path is enough).
+_PATHS: dict[str, Any] = {}
+_EXPERTS: dict[tuple[Any, ...], Controller] = {}
 
 
 def _worker_setup() -> None:
@@ -230,12 +265,21 @@ def _worker_setup() -> None:
 
 def _task_env(job: _Job) -> tuple[RewardLog, Controller]:
     """The worker's env and expert for the job's path (built once per path, expert and env)."""
-    key = (job.task.path, job.expert, job.observation, tuple(sorted(job.env_kwargs.items())))
+    kwargs = {**job.env_kwargs, **dict(job.task.env_kwargs)}
+    key = (job.task.path, job.expert, job.observation, tuple(sorted(kwargs.items())), job.history)
     if key not in _CACHE:
-        env = RewardLog(make_task_env(job.task.path, job.observation, 10**9, **job.env_kwargs))
-        # A random curve is new at every reset: compiling its model would cost more than
-        # the episode, so its MPC runs in CasADi's virtual machine.
-        _CACHE[key] = (env, make_expert(job.expert, env, jit=job.task.path != "random"))
+        observation = "extended" if job.history else job.observation
+        spec = job.task.path
+        path: Any = spec if spec == "random" else _PATHS.setdefault(spec, make_env_path(make_path_spec(spec), None, 0))
+        base = gym.make(ENV_ID, path=path, observation=observation, max_episode_steps=10**9, **kwargs)
+        env = RewardLog(CommandHistory(base, job.history) if job.history else base)
+        expert_key = (spec, job.expert, job.observation, job.history, tuple(sorted(job.env_kwargs.items())))
+        if expert_key not in _EXPERTS:
+            # A random curve is new at every reset: compiling its model would cost more than
+            # the episode, so its MPC runs in CasADi's virtual machine.
+            _EXPERTS[expert_key] = make_expert(job.expert, env, jit=spec != "random")
+        expert = _EXPERTS[expert_key]
+        _CACHE[key] = (env, expert if job.expert_wrapper is None else job.expert_wrapper(expert, env))
     return _CACHE[key]
 
 
@@ -261,6 +305,9 @@ def _rollout(job: _Job) -> Demonstrations:
         # shipped models' DAgger rounds were collected with it.
         driver = GuardedAgent(learner, margin=0.0) if job.guard else learner
     labeller = LabellingAgent(expert, driver)
+    if driver is None and job.action_noise > 0:
+        u_max = env.unwrapped.config.u_max  # type: ignore[attr-defined]
+        labeller.driver = NoisyExpert(labeller, job.action_noise, job.task.seed, u_max)
     episode = rollout(env, labeller, seed=job.task.seed, max_steps=job.task.steps)
     rewards = np.asarray(env.rewards)
     return Demonstrations(
@@ -282,6 +329,9 @@ def collect(
     gamma: float = 0.99,
     return_horizon: int = 300,
     env_kwargs: dict[str, Any] | None = None,
+    history: int = 0,
+    expert_wrapper: Callable[[Controller, gym.Env], Controller] | None = None,
+    action_noise: float = 0.0,
 ) -> Demonstrations:
     """Roll out ``tasks`` in ``workers`` processes and return the expert-labelled samples.
 
@@ -296,13 +346,32 @@ def collect(
         guard: see ``learner``.
         gamma: discount of the returns-to-go.
         return_horizon: steps at the end of a cut-off episode whose return-to-go is unknown (NaN).
-        env_kwargs: further keyword arguments of the env (``wheel_penalty``).
+        env_kwargs: further keyword arguments of the env (``wheel_penalty``); a task's own
+            ``env_kwargs`` (its perturbation) are added to them.
+        history: D > 0: the envs observe the extended observation and the last D commands sent
+            (:class:`omr_gym.history.CommandHistory`; ``observation`` is then ignored).
+        expert_wrapper: a picklable ``(expert, env) -> labeller`` applied to the expert in each
+            worker (the training harness's delay-compensated expert); None: the expert itself.
+        action_noise: sigma in m/s of Gaussian noise on the expert's u_R when it drives
+            (:class:`NoisyExpert`; the labels stay the expert's); 0: none.
 
     Returns:
         The samples of every task, in task order (``episode_costs``: one per task).
     """
     jobs = [
-        _Job(t, Expert.parse(expert), observation, dict(env_kwargs or {}), learner, guard, gamma, return_horizon)
+        _Job(
+            t,
+            Expert.parse(expert),
+            observation,
+            dict(env_kwargs or {}),
+            learner,
+            guard,
+            gamma,
+            return_horizon,
+            history,
+            expert_wrapper,
+            action_noise,
+        )
         for t in tasks
     ]
     if workers <= 1:

@@ -1,15 +1,26 @@
 """Trained Stable-Baselines3 policies as agents: ``PolicyAgent.load("models/ppo_omr.zip")``.
 
 The zip is an ordinary SB3 PPO save (``PPO.load`` reads it) with one extra member,
-``omr_gym.json``: the observation variant the policy was trained on (``"errors"`` or
-``"extended"``), whether it acts through the wheel-limit guard, the algorithm, u_max and the
+``omr_gym.json``: the observation variant the policy was trained on (``"errors"``,
+``"extended"`` or ``"extended+history"``, with its history length), whether it acts through
+the wheel-limit guard, the algorithm, u_max, the perturbation it was trained under and the
 training arguments (:func:`save_policy` writes it).  Callers build the env with
-``observation=agent.observation`` (``agent.check_env(env)`` says when they did not).
+``agent.make_env(...)`` (or ``observation=agent.observation`` and ``agent.wrap_env``;
+``agent.check_env(env)`` says when they did not).
+
+A ``"extended+history"`` policy with history length D observes the extended observation
+followed by the last D commands sent (:class:`omr_gym.history.CommandHistory`): for a plant
+delay d <= D the last d of them are in flight.  It was trained over several delays
+(domain randomisation), so its env may have any delay up to D; :meth:`PolicyAgent.wrap_env`
+adds the history to an ``"extended"`` env, and an env whose own ``"extended+history"``
+holds exactly D commands (delay D) is accepted as it is.
 
 Before the model is built, :meth:`PolicyAgent.load` reads the zip's SB3 ``data`` member and
 refuses, with one ``ValueError`` naming the mismatch, an algorithm it cannot run (see
-:data:`ALGORITHMS`), an observation space that is not a 1-D Box of 3 (``"errors"``) or 10
-(``"extended"``) values, and an action space that is not ``Box(0, u_max, (1,))``.  A plain
+:data:`ALGORITHMS`), an observation space that is not a 1-D Box of 3 (``"errors"``), 10
+(``"extended"``) or 10 + D (``"extended+history"``, 1 <= D <= 20, D the metadata's
+``history_length`` when it records one) values, and an action space that is not
+``Box(0, u_max, (1,))``.  A plain
 SB3 zip (a ``CheckpointCallback`` checkpoint) has no ``omr_gym.json``; load it with
 ``PolicyAgent.load(path, observation=...)``.  The zip cannot record observation
 normalisation (``VecNormalize``): a policy trained behind it acts on other inputs.
@@ -48,10 +59,13 @@ from gymnasium import spaces
 from omr_gym import ENV_ID
 from omr_gym.backend import MATH
 from omr_gym.guard import guard_speed
+from omr_gym.history import CommandHistory
+from omr_gym.perturbation import MAX_DELAY_STEPS
 
 __all__ = [
     "ALGORITHMS",
     "DEFAULT_U_MAX",
+    "HISTORY",
     "METADATA_NAME",
     "OBSERVATION_SIZES",
     "Algorithm",
@@ -65,8 +79,14 @@ __all__ = [
 
 METADATA_NAME = "omr_gym.json"
 
-#: The observation variants of ``OMRPathFollow-v0`` and their sizes.
+#: The fixed-size observation variants of ``OMRPathFollow-v0`` and their sizes.
 OBSERVATION_SIZES: dict[str, int] = {"errors": 3, "extended": 10}
+
+#: The variant that appends the last D commands sent to the extended observation (10 + D values).
+HISTORY = "extended+history"
+
+_VARIANTS = (*OBSERVATION_SIZES, HISTORY)
+_EXTENDED_SIZE = OBSERVATION_SIZES["extended"]
 
 #: The env's default u_max in m/s, assumed when the metadata does not record one.
 DEFAULT_U_MAX = 0.4
@@ -129,9 +149,12 @@ def save_policy(model: Any, zip_path: str | Path, observation: str, guard: bool,
     Args:
         model: The SB3 model (an algorithm of :data:`ALGORITHMS`).
         zip_path: Where to write the zip (``.zip`` is not appended; the folder is created).
-        observation: The env's observation variant, ``"errors"`` or ``"extended"``.
+        observation: The env's observation variant, ``"errors"``, ``"extended"`` or
+            ``"extended+history"`` (its history length D, from the model's observation space,
+            is recorded as ``history_length``).
         guard: Whether :class:`PolicyAgent` applies the wheel-limit guard by default.
-        **metadata: More JSON-serialisable entries (training arguments, stage, timesteps, ...).
+        **metadata: More JSON-serialisable entries (training arguments, stage, timesteps,
+            ``perturbation``: what the policy was trained under, ...).
 
     Returns:
         ``zip_path`` as a Path.
@@ -139,12 +162,12 @@ def save_policy(model: Any, zip_path: str | Path, observation: str, guard: bool,
     Raises:
         ValueError: A bad ``observation`` or ``guard``, a model whose spaces do not fit the
             env's (as in :meth:`PolicyAgent.load`), or an entry of ``metadata`` that contradicts
-            the recorded ``env_id``, ``algorithm`` or ``u_max``.
+            the recorded ``env_id``, ``algorithm``, ``u_max`` or ``history_length``.
     """
     _check_variant(observation, "observation")
     _check_bool(guard, "guard")
     _check_model_spaces(model, observation)
-    full = {**metadata, **_stamp(model, metadata), "observation": observation, "guard": guard}
+    full = {**metadata, **_stamp(model, metadata, observation), "observation": observation, "guard": guard}
     zip_path = Path(zip_path)
     zip_path.parent.mkdir(parents=True, exist_ok=True)
 
@@ -156,17 +179,19 @@ def save_policy(model: Any, zip_path: str | Path, observation: str, guard: bool,
     return zip_path
 
 
-def _stamp(model: Any, metadata: Mapping[str, Any]) -> dict[str, Any]:
+def _stamp(model: Any, metadata: Mapping[str, Any], observation: str) -> dict[str, Any]:
     """The entries save_policy records from the model; ValueError if ``metadata`` contradicts one."""
     unit = float(model.action_space.low.reshape(-1)[0]) == -1.0
     u_max = metadata.get("u_max", DEFAULT_U_MAX) if unit else float(model.action_space.high.reshape(-1)[0])
-    stamp = {
+    stamp: dict[str, Any] = {
         "env_id": ENV_ID,
         "algorithm": type(model).__name__,
         "u_max": u_max,
     }
     if unit:  # recorded only off the default (physical) scale
         stamp["action_scale"] = "unit"
+    if observation == HISTORY:
+        stamp["history_length"] = _observation_size(model.observation_space) - _EXTENDED_SIZE
     for key, value in stamp.items():
         if key in metadata and metadata[key] != value:
             raise ValueError(f"save_policy records {key}={value!r} from the model; got {key}={metadata[key]!r}")
@@ -176,9 +201,9 @@ def _stamp(model: Any, metadata: Mapping[str, Any]) -> dict[str, Any]:
 def _check_model_spaces(model: Any, observation: str) -> None:
     """Refuse a model that does not observe ``observation`` or act on u_R in [0, u_max]."""
     size = _observation_size(model.observation_space)
-    if OBSERVATION_SIZES[observation] != size:
+    if not _fits(observation, size):
         raise ValueError(
-            f"observation={observation!r} takes {OBSERVATION_SIZES[observation]} values but the policy's "
+            f"observation={observation!r} takes {_size_text(observation)} values but the policy's "
             f"observation space has {size}: pass observation={_variant_of_size(size)!r}"
         )
     space = model.action_space
@@ -451,8 +476,8 @@ def _check_bool(value: Any, name: str) -> bool:
 
 
 def _check_variant(value: Any, name: str) -> str:
-    if not isinstance(value, str) or value not in OBSERVATION_SIZES:
-        raise ValueError(f"{name} must be 'errors' or 'extended', got {value!r}")
+    if not isinstance(value, str) or value not in _VARIANTS:
+        raise ValueError(f"{name} must be 'errors', 'extended' or 'extended+history', got {value!r}")
     return value
 
 
@@ -481,19 +506,30 @@ def _spaces_of_data(raw: Mapping[str, Any]) -> tuple[Any, Any]:
     return spaces["observation_space"], spaces["action_space"]
 
 
+_SIZES_TEXT = f"3 ('errors'), 10 ('extended') or 11 to {_EXTENDED_SIZE + MAX_DELAY_STEPS} ('extended+history')"
+
+
 def _observation_size(space: Any) -> int:
-    """The size of a 1-D Box observation space of 3 or 10 values, or ValueError naming it."""
+    """The size of a 1-D Box observation space of 3, 10 or 10 + D values, or ValueError naming it."""
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-        raise ValueError(
-            f"the policy's observation space is {space}, not a 1-D Box of 3 ('errors') or 10 ('extended') values"
-        )
+        raise ValueError(f"the policy's observation space is {space}, not a 1-D Box of {_SIZES_TEXT} values")
     size = int(space.shape[0])
-    if size not in OBSERVATION_SIZES.values():
+    if size not in OBSERVATION_SIZES.values() and not _EXTENDED_SIZE < size <= _EXTENDED_SIZE + MAX_DELAY_STEPS:
         raise ValueError(
-            f"the policy's observation space has {size} values, not 3 ('errors') or 10 ('extended'): "
-            f"it was not trained on {ENV_ID}"
+            f"the policy's observation space has {size} values, not {_SIZES_TEXT}: it was not trained on {ENV_ID}"
         )
     return size
+
+
+def _fits(variant: str, size: int) -> bool:
+    """Whether a policy observing ``size`` values takes the observation ``variant``."""
+    if variant == HISTORY:
+        return _EXTENDED_SIZE < size <= _EXTENDED_SIZE + MAX_DELAY_STEPS
+    return OBSERVATION_SIZES[variant] == size
+
+
+def _size_text(variant: str) -> str:
+    return f"10 + D (1 <= D <= {MAX_DELAY_STEPS})" if variant == HISTORY else str(OBSERVATION_SIZES[variant])
 
 
 _U_MAX_HINT = f"(u_max from the metadata, {DEFAULT_U_MAX} if it has none; pass u_max= for another env)"
@@ -518,7 +554,7 @@ def _check_action_space(space: Any, u_max: float, source: str = "the policy's", 
 
 
 def _variant_of_size(size: int) -> str:
-    return next(name for name, n in OBSERVATION_SIZES.items() if n == size)
+    return next((name for name, n in OBSERVATION_SIZES.items() if n == size), HISTORY)
 
 
 def _resolve_observation(explicit: Any, metadata: Mapping[str, Any] | None, size: int) -> str:
@@ -536,12 +572,26 @@ def _resolve_observation(explicit: Any, metadata: Mapping[str, Any] | None, size
         variant, source = _check_variant(metadata["observation"], f"the {METADATA_NAME} observation"), "the metadata"
     else:
         return _variant_of_size(size)
-    if OBSERVATION_SIZES[variant] != size:
+    if not _fits(variant, size):
         raise ValueError(
-            f"{source} says observation={variant!r} ({OBSERVATION_SIZES[variant]} values) but the policy's "
+            f"{source} says observation={variant!r} ({_size_text(variant)} values) but the policy's "
             f"observation space has {size}: pass observation={_variant_of_size(size)!r}"
         )
     return variant
+
+
+def _check_history_metadata(metadata: Mapping[str, Any], variant: str, size: int) -> None:
+    """The metadata's ``history_length`` (if any) is the one the policy's observation space has."""
+    recorded = metadata.get("history_length")
+    if recorded is None:
+        return
+    if variant != HISTORY:
+        raise ValueError(f"the metadata records history_length={recorded!r} for an observation={variant!r} policy")
+    if not _is_number(recorded) or recorded != size - _EXTENDED_SIZE:
+        raise ValueError(
+            f"the metadata records history_length={recorded!r} but the policy's observation space has {size} values "
+            f"(history length {size - _EXTENDED_SIZE})"
+        )
 
 
 def _check_metadata(metadata: Mapping[str, Any]) -> None:
@@ -574,6 +624,8 @@ def _inspect(
     size = _observation_size(obs_space)
     _check_action_space(act_space, limit)
     variant = _resolve_observation(observation, metadata, size)
+    if metadata is not None:
+        _check_history_metadata(metadata, variant, size)
     recorded_guard = (metadata or {}).get("guard", False)
     use_guard = _check_bool(
         recorded_guard if guard is None else guard, "guard" if guard is not None else "the metadata's guard"
@@ -589,7 +641,10 @@ class PolicyAgent:
 
     Attributes:
         model: The SB3 model.
-        observation: The env's observation variant the policy takes, ``"errors"`` or ``"extended"``.
+        observation: The env's observation variant the policy takes, ``"errors"``, ``"extended"``
+            or ``"extended+history"``.
+        history_length: D, the commands sent that an ``"extended+history"`` policy observes
+            (0 for the other variants).
         guard: Whether :meth:`act` applies the wheel-limit guard.
         metadata: The zip's ``omr_gym.json`` (empty for a plain SB3 zip or a live model).
         u_min: Lower bound of the action, m/s (0).
@@ -630,7 +685,8 @@ class PolicyAgent:
         self.observation = _check_variant(observation, "observation")
         _check_model_spaces(model, self.observation)
         self.action_scale = _check_action_space(model.action_space, self.u_max)
-        self._n_obs = OBSERVATION_SIZES[self.observation]
+        self._n_obs = _observation_size(model.observation_space)
+        self.history_length = self._n_obs - _EXTENDED_SIZE if self.observation == HISTORY else 0
         self.guard = _check_bool(guard, "guard")
         self.model = model
         self._squashed = algorithm.squashed
@@ -670,8 +726,8 @@ class PolicyAgent:
         Args:
             zip_path: The zip.
             guard: Apply the wheel-limit guard; None takes the metadata's choice (off for a plain zip).
-            observation: ``"errors"`` or ``"extended"``; None takes the metadata's (required
-                for a plain zip, whose variant is not recorded).
+            observation: ``"errors"``, ``"extended"`` or ``"extended+history"``; None takes the
+                metadata's (required for a plain zip, whose variant is not recorded).
             u_max: The env's u_max in m/s; None takes the metadata's, else :data:`DEFAULT_U_MAX`.
             env: If given, :meth:`check_env` checks the policy against it.
 
@@ -692,8 +748,47 @@ class PolicyAgent:
             agent.check_env(env)
         return agent
 
+    @property
+    def perturbation(self) -> Any:
+        """The perturbation the policy was trained under (the metadata's ``perturbation``), or None."""
+        return self.metadata.get("perturbation")
+
+    @property
+    def env_observation(self) -> str:
+        """The ``observation=`` to build the env with; :meth:`wrap_env` then adds the history."""
+        return "extended" if self.observation == HISTORY else self.observation
+
+    def wrap_env(self, env: Any) -> Any:
+        """``env`` (built with ``observation=agent.env_observation``) as the policy observes it.
+
+        An ``"extended+history"`` policy gets :class:`omr_gym.history.CommandHistory` with its
+        history length D (the env's delay must not exceed D); other policies take ``env`` as it is.
+
+        Raises:
+            ValueError: The env's observation variant or delay does not fit.
+        """
+        if self.observation != HISTORY:
+            return env
+        return CommandHistory(env, self.history_length)
+
+    def make_env(self, **kwargs: Any) -> Any:
+        """``gym.make(ENV_ID, observation=agent.env_observation, **kwargs)`` through :meth:`wrap_env`.
+
+        Args:
+            **kwargs: The env's other arguments (``path``, ``perturbation``, ``max_episode_steps``, ...).
+        """
+        import gymnasium as gym
+
+        if "observation" in kwargs:
+            raise ValueError("make_env builds the env with the policy's own observation; do not pass observation=")
+        return self.wrap_env(gym.make(ENV_ID, observation=self.env_observation, **kwargs))
+
     def check_env(self, env: Any) -> None:
         """Check that ``env`` gives the observation the policy takes and accepts its actions.
+
+        An ``"extended+history"`` policy needs the last D commands sent: a
+        :class:`~omr_gym.history.CommandHistory` of length D in the wrapper chain (any delay
+        up to D), or an env whose own ``"extended+history"`` has exactly D commands (delay D).
 
         Args:
             env: A Gymnasium env (wrapped or not) or vector env (its single-env spaces are used).
@@ -709,10 +804,13 @@ class PolicyAgent:
         if not isinstance(obs_space, spaces.Box) or len(obs_space.shape) != 1:
             raise ValueError(f"the env's observation space is {obs_space}, not a 1-D Box")
         if int(obs_space.shape[0]) != self._n_obs:
+            how = "agent.make_env(...)" if self.observation == HISTORY else f"observation={self.observation!r}"
             raise ValueError(
                 f"the policy expects the {self.observation!r} observation ({self._n_obs} values) but the env gives "
-                f"{obs_space.shape[0]}: build the env with observation={self.observation!r}"
+                f"{obs_space.shape[0]}: build the env with {how}"
             )
+        if self.observation == HISTORY:
+            self._check_history_env(env)
         hint = f"(the policy's): build the env with u_max={self.u_max:g}"
         if _check_action_space(act_space, self.u_max, source="the env's", hint=hint) == "unit":
             config = getattr(getattr(env, "unwrapped", env), "config", None)
@@ -720,8 +818,30 @@ class PolicyAgent:
             if not math.isclose(float(env_u_max), self.u_max, rel_tol=1e-6):
                 raise ValueError(f"the env's u_max is {env_u_max:g} m/s, not {self.u_max:g} {hint}")
 
+    def _check_history_env(self, env: Any) -> None:
+        """The env's observation ends with the last D commands sent (:meth:`check_env`)."""
+        inner = env
+        while inner is not None:
+            if isinstance(inner, CommandHistory):
+                if inner.length != self.history_length:
+                    raise ValueError(
+                        f"the env's CommandHistory holds {inner.length} commands; the policy takes "
+                        f"{self.history_length}"
+                    )
+                return
+            inner = getattr(inner, "env", None)
+        config = getattr(getattr(env, "unwrapped", env), "config", None)
+        variant = getattr(getattr(config, "observation", None), "value", None)
+        delay = getattr(getattr(config, "plant", None), "delay_steps", None)
+        if variant != HISTORY or delay != self.history_length:
+            raise ValueError(
+                f"the policy observes the last {self.history_length} commands sent; the env gives "
+                f"observation={variant!r} with a delay of {delay} steps: build it with agent.make_env(...) "
+                f"(observation='extended' and omr_gym.history.CommandHistory(env, {self.history_length}))"
+            )
+
     def reset(self) -> None:
-        """Nothing to reset: the policy has no memory."""
+        """Nothing to reset: the policy has no memory (the history is the env's observation)."""
 
     def action(self, observation: np.ndarray) -> float:
         """The deterministic action, clipped to the action space, without the guard.

@@ -15,6 +15,9 @@ MPC<h> MPC with horizon h                                          clip
 FS     ``FeasibleSpeedAgent`` (largest feasible u_R, capped)       clip
 PPO    ``PolicyAgent.load(models/ppo_omr.zip)``                    clip
 BC     ``PolicyAgent.load(models/bc_omr.zip)``                     clip
+PPO-DR ``PolicyAgent.load(models/ppo_dr_omr.zip)``: PPO trained     clip
+       with domain randomisation over the perturbations; its env
+       observes the last D commands sent (``agent.wrap_env``)
 ====== =========================================================== ===============
 
 The constant-speed columns are *defined* by their saturation strategy; a saturation
@@ -61,8 +64,8 @@ PAPER_AGENTS = ("NC", "VC", "VS", "TP25", "TP50", "MPC3", "MPC15")
 #: What ``evaluate.py`` runs without ``--agents`` (plus PPO / BC when their zips exist).
 DEFAULT_AGENTS = (*PAPER_AGENTS, "FS")
 #: The trained policies and their zip files in the models folder.
-POLICY_MODELS = {"PPO": "ppo_omr.zip", "BC": "bc_omr.zip"}
-AGENT_CHOICES = "NC, VC, VS, TP25, TP50 (or TP<percent>), MPC3, MPC15 (or MPC<horizon>), FS, PPO, BC"
+POLICY_MODELS = {"PPO": "ppo_omr.zip", "BC": "bc_omr.zip", "PPO-DR": "ppo_dr_omr.zip"}
+AGENT_CHOICES = "NC, VC, VS, TP25, TP50 (or TP<percent>), MPC3, MPC15 (or MPC<horizon>), FS, PPO, BC, PPO-DR"
 SATURATION_CHOICES = "none, clip, scale, priority, priority:<share in [0, 1]>"
 
 _CONSTANT_SATURATION = {"NC": "none", "VC": "clip", "VS": "scale"}
@@ -167,23 +170,43 @@ def agent_spec(name: str, override: tuple[str, float] | None, models_dir: str | 
     raise UnknownAgentError(f"unknown agent {name!r}; valid choices: {AGENT_CHOICES}")
 
 
-def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors") -> gym.Env:
+def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors", **env_kwargs: Any) -> gym.Env:
     """The ``OMRPathFollow-v0`` env for ``spec`` on ``path`` with a time limit of ``steps``.
 
     Args:
         spec: the agent (its saturation strategy and share).
         path: the env's ``path`` argument (a name or an N x 2 waypoint array in m).
         steps: the episode's length in control steps.
-        observation: the observation variant the agent expects.
+        observation: the observation variant the agent expects; ``"extended+history"`` (a
+            policy's zip records its history length D): the extended observation behind
+            :class:`omr_gym.history.CommandHistory` (the last D commands sent), whatever
+            the env's delay up to D.
+        **env_kwargs: more env arguments (``perturbation``, ``perturbation_scale``, ...).
     """
-    return gym.make(
+    history = _history_length(spec) if observation == "extended+history" else 0
+    env = gym.make(
         ENV_ID,
         path=path,
         saturation=spec.saturation,
         priority_share=spec.priority_share,
-        observation=observation,
+        observation="extended" if history else observation,
         max_episode_steps=steps,
+        **env_kwargs,
     )
+    if history:
+        from omr_gym.history import CommandHistory
+
+        env = CommandHistory(env, history)
+    return env
+
+
+def _history_length(spec: AgentSpec) -> int:
+    """D of an ``"extended+history"`` policy's zip (its metadata's ``history_length``)."""
+    from agents.policy import read_metadata  # SB3 and torch: imported only when a policy runs
+
+    if spec.model is None:
+        raise ValueError(f"{spec.name} has no model file, so its history length is not known")
+    return int(read_metadata(spec.model)["history_length"])
 
 
 def make_agent(spec: AgentSpec, env: gym.Env) -> Controller:

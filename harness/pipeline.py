@@ -23,6 +23,15 @@ and of unit scale), so there are no normalisation statistics to save.
 
 Seeds: the evaluation protocol uses ``reset(seed=0..19)``; training draws its starts and
 random curves from seeds >= 100000 only, so evaluation starts are never trained on.
+
+Domain randomisation (``--perturbation PRESET --perturbation-scales K1 K2 ...``): the
+demonstration and DAgger episodes and PPO's sub-envs are spread round-robin over the
+scales (:func:`scale_of`); PPO's env is one batched env per scale side by side
+(:class:`harness.dr_env.ConcatVecEnv`).  With ``--observation extended+history`` every env
+observes the extended values and the last D commands sent, D the largest delay over the
+scales (:class:`omr_gym.history.CommandHistory`, :class:`harness.dr_env.VecCommandHistory`),
+and the saved models record D (``history_length``) and the perturbation
+(``perturbation``: preset, scales, delays).
 """
 
 from __future__ import annotations
@@ -43,11 +52,14 @@ from stable_baselines3.common.vec_env import VecEnv
 from agents.bc import Demonstrations, Task, collect, fit_policy, make_path_spec
 from agents.policy import PolicyAgent, numpy_mlp, save_policy
 from harness.callbacks import EvaluateAgainstMPC, PeriodicCheckpoint, ProgressBar
+from harness.dr_env import ConcatVecEnv, VecCommandHistory
+from harness.experts import delay_compensated
 from harness.files import write_text_atomic
 from harness.model_io import saved_timesteps
 from harness.policy_eval import mpc_reference, paper_episode, paper_line
 from harness.train_options import Activation, OptionsError, TrainOptions, path_counts
 from omr_gym import ENV_ID
+from omr_gym.config import Observation
 from omr_gym.sb3 import SB3VecEnv, SB3WheelLimitGuard
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
@@ -60,6 +72,7 @@ __all__ = [
     "make_vec_env",
     "prepare_resume",
     "resume",
+    "scale_of",
     "train",
 ]
 
@@ -72,14 +85,42 @@ def _say(message: str) -> None:
 
 
 # ------------------------------------------------------------------------------ building blocks
+def scale_of(options: TrainOptions, k: int) -> float:
+    """The perturbation scale of episode or sub-env ``k``: round-robin over ``perturbation_scales``."""
+    return options.perturbation_scales[k % len(options.perturbation_scales)]
+
+
+def history_of(options: TrainOptions) -> int:
+    """D, the commands sent every env appends to its observation (0: the env's own observation)."""
+    return options.history_length() if options.observation is Observation.EXTENDED_HISTORY else 0
+
+
 def tasks(options: TrainOptions, episodes: int, seed0: int) -> list[Task]:
     """``episodes`` tasks of ``bc_steps`` steps on the path distribution, seeds from ``seed0``."""
     specs = path_counts(options.paths, episodes)
-    return [Task(spec, seed0 + k, options.bc_steps) for k, spec in enumerate(specs)]
+    return [
+        Task(spec, seed0 + k, options.bc_steps, tuple(sorted(options.env_kwargs(scale_of(options, k)).items())))
+        for k, spec in enumerate(specs)
+    ]
+
+
+def perturbation_record(options: TrainOptions) -> dict[str, Any]:
+    """What the saved models record of the training env's perturbation (``perturbation``)."""
+    return {
+        "preset": options.perturbation.value,
+        "scales": list(options.perturbation_scales),
+        "delays": list(options.delays()),
+    }
 
 
 def make_vec_env(options: TrainOptions) -> VecEnv:
-    """PPO's training env: the batched env on the path distribution, seeded from ``PPO_SEED``."""
+    """PPO's training env: the batched env on the path distribution, seeded from ``PPO_SEED``.
+
+    Under domain randomisation (or with the history observation), one batched env per scale
+    side by side (:func:`make_randomised_vec_env`).
+    """
+    if options.randomised or history_of(options):
+        return make_randomised_vec_env(options)
     specs = [make_path_spec(s) for s in path_counts(options.paths, options.num_envs)]
     venv = OMRPathFollowVectorEnv(
         num_envs=options.num_envs,
@@ -92,6 +133,38 @@ def make_vec_env(options: TrainOptions) -> VecEnv:
     if options.ppo_guard:
         env = SB3WheelLimitGuard(env)
     return env  # SB3VecEnv records episodes as SB3's Monitor does: no VecMonitor needed
+
+
+def make_randomised_vec_env(options: TrainOptions) -> VecEnv:
+    """Sub-env i on path ``path_counts(...)[i]`` at scale :func:`scale_of` (i), grouped by scale.
+
+    Each scale's sub-envs are one batched env; the groups stand side by side in a
+    :class:`~harness.dr_env.ConcatVecEnv` (seeded ``PPO_SEED + 1000 * seed + i``, also when
+    SB3 re-seeds it with the model's seed), behind :class:`~harness.dr_env.VecCommandHistory`
+    with the history observation.
+    """
+    specs = path_counts(options.paths, options.num_envs)
+    history = history_of(options)
+    observation = "extended" if history else options.observation.value
+    groups: dict[float, list[int]] = {}
+    for i in range(options.num_envs):
+        groups.setdefault(scale_of(options, i), []).append(i)
+    parts: list[VecEnv] = []
+    for scale, idx in groups.items():
+        venv = OMRPathFollowVectorEnv(
+            num_envs=len(idx),
+            paths=[make_path_spec(specs[i]) for i in idx],
+            observation=observation,
+            wheel_penalty=options.wheel_penalty,
+            **options.env_kwargs(scale),
+        )
+        part: VecEnv = SB3VecEnv(venv, info_keys=("saturated",))
+        parts.append(SB3WheelLimitGuard(part) if options.ppo_guard else part)
+    env: VecEnv = ConcatVecEnv(parts, seed_base=PPO_SEED)
+    env.seed(options.seed)
+    if history:
+        env = VecCommandHistory(env, history, parts[0].get_attr("config")[0].u_max)
+    return env
 
 
 def make_ppo(options: TrainOptions, env: VecEnv, run_dir: Path) -> PPO:
@@ -127,6 +200,8 @@ def policy_agent(model: BaseAlgorithm, options: TrainOptions, guard: bool | None
 
 def save_stage(model: BaseAlgorithm, path: Path, options: TrainOptions, stage: str, **metadata: Any) -> Path:
     """:func:`agents.policy.save_policy` with the run's observation, guard, step count and options."""
+    if options.randomised:
+        metadata = {"perturbation": perturbation_record(options), **metadata}
     return save_policy(
         model,
         path,
@@ -206,6 +281,9 @@ def _collect(options: TrainOptions, jobs: list[Task], learner: PPO | None = None
         guard=options.guard,
         gamma=options.gamma,
         env_kwargs={"wheel_penalty": options.wheel_penalty},
+        history=history_of(options),
+        expert_wrapper=delay_compensated if options.expert_lookahead else None,
+        action_noise=options.demo_noise if learner is None else 0.0,
     )
 
 

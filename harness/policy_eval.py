@@ -35,8 +35,17 @@ def episode_summary(episode: Episode) -> dict[str, Any]:
 
 
 def paper_episode(agent: Controller, observation: str, steps: int = EPISODE_STEPS) -> dict[str, Any]:
-    """One episode from the paper's start (clip saturation): :func:`episode_summary`."""
-    env = gym.make(ENV_ID, observation=observation, saturation="clip", max_episode_steps=steps)
+    """One episode from the paper's start (clip saturation): :func:`episode_summary`.
+
+    A policy that names its env (``agent.env_observation``, ``agent.wrap_env``: an
+    ``"extended+history"`` policy) gets it.
+    """
+    env = gym.make(
+        ENV_ID, observation=getattr(agent, "env_observation", observation), saturation="clip", max_episode_steps=steps
+    )
+    wrap = getattr(agent, "wrap_env", None)
+    if wrap is not None:
+        env = wrap(env)
     return episode_summary(rollout(env, agent, options={"scenario": "paper"}))
 
 

@@ -7,7 +7,13 @@ range raises :class:`OptionsError` naming the field, before any work is done.
 
 Enumerated options are :class:`~omr_gym.choices.Choice` enums: :class:`Paths` (the path
 distributions of :data:`PATH_DISTRIBUTIONS`), :class:`Activation`,
-:class:`agents.bc.Expert` and :class:`omr_gym.config.Observation`.
+:class:`agents.bc.Expert`, :class:`omr_gym.config.Observation` and
+:class:`omr_gym.perturbation.PerturbationPreset`.
+
+Domain randomisation (``perturbation`` and ``perturbation_scales``): the training env's
+sub-envs and the demonstration episodes are spread round-robin over the scales of the
+preset; :meth:`TrainOptions.history_length` is the number of commands sent that an
+``"extended+history"`` policy observes, the largest delay over the scales (at least 1).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import numpy as np
 from agents.bc import Expert
 from omr_gym.choices import Choice
 from omr_gym.config import Observation
+from omr_gym.perturbation import PRESETS, PerturbationPreset
 from omr_gym.validation import (
     finite_float,
     non_negative_float,
@@ -181,6 +188,27 @@ def _optional_file(name: str, value: Any) -> str | None:
     return value
 
 
+def _scales(name: str, value: Any) -> tuple[float, ...]:
+    """One or more scales >= 0; strings may hold several, comma-separated (``"0,0.5,1"``)."""
+    items = (
+        [value]
+        if isinstance(value, (str, bytes, int, float))
+        else list(value)
+        if hasattr(value, "__iter__")
+        else [value]
+    )
+    parts: list[Any] = []
+    for item in items:
+        parts.extend(p for p in item.split(",") if p.strip()) if isinstance(item, str) else parts.append(item)
+    if not parts:
+        raise ValueError(f"{name} must name at least one scale")
+    try:
+        scales = tuple(non_negative_float(name, float(p) if isinstance(p, str) else p) for p in parts)
+    except (ValueError, TypeError):
+        raise ValueError(f"{name} must be scales >= 0, got {value!r}") from None
+    return scales
+
+
 def _mapping(name: str, value: Any) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise ValueError(f"{name} must be a dict, got {value!r}")
@@ -217,9 +245,25 @@ class TrainOptions:
     observation: Observation = field(
         default=Observation.EXTENDED,
         metadata=_doc(
-            "observation variant: errors or extended",
-            # The trained-policy loader reads these two; the delay history comes with PPO-DR.
-            _choice(Observation, (Observation.ERRORS, Observation.EXTENDED)),
+            "observation variant: errors, extended or extended+history (the extended values and the last D "
+            "commands sent, D the largest delay over --perturbation-scales, at least 1)",
+            _choice(Observation),
+        ),
+    )
+    perturbation: PerturbationPreset = field(
+        default=PerturbationPreset.NOMINAL,
+        metadata=_doc(
+            "perturbation preset of the training env and the demonstrations: nominal, mild, realistic or harsh "
+            "(docs/robustness.md)",
+            _choice(PerturbationPreset),
+        ),
+    )
+    perturbation_scales: tuple[float, ...] = field(
+        default=(1.0,),
+        metadata=_doc(
+            "domain randomisation: perturbation_scale of the sub-envs and demonstration episodes, spread "
+            "round-robin over them (e.g. 0 0.5 1 1.5 or 0,0.5,1,1.5; repeat a scale to weight it)",
+            _scales,
         ),
     )
     paths: Paths = field(
@@ -233,6 +277,22 @@ class TrainOptions:
         default=Expert.MPC15,
         metadata=_doc(
             "expert for BC and DAgger: mpc15, mpc3 or feasible (closed-form baseline, for tests)", _choice(Expert)
+        ),
+    )
+    expert_lookahead: bool = field(
+        default=False,
+        metadata=_doc(
+            "the expert labels each state with its u_R at the TRUE state the command will act from, after the "
+            "commands in flight (simulated on a copy of the env; training-time only, harness.experts)",
+            _boolean,
+        ),
+    )
+    demo_noise: float = field(
+        default=0.0,
+        metadata=_doc(
+            "standard deviation in m/s of Gaussian noise on the expert's u_R when it drives the demonstrations "
+            "(DART: the labels stay the expert's), so that the commands sent are not the labels themselves",
+            non_negative_float,
         ),
     )
     bc_episodes: int = field(
@@ -335,6 +395,15 @@ class TrainOptions:
             except ValueError as exc:
                 raise OptionsError(f.name, str(exc)) from None
             object.__setattr__(self, f.name, value)  # frozen: the parsed value replaces the given one
+        for scale in self.perturbation_scales:
+            try:
+                PRESETS[self.perturbation].scaled(scale)
+            except ValueError as exc:
+                raise OptionsError("perturbation_scales", f"perturbation_scales: {exc}") from None
+        if self.ppo_guard and self.observation is Observation.EXTENDED_HISTORY:
+            raise OptionsError(
+                "ppo_guard", "ppo_guard: the guard inside PPO's env would change the commands the history records"
+            )
         rollout = self.n_steps * self.num_envs
         if self.batch_size > rollout:
             raise OptionsError(
@@ -342,6 +411,25 @@ class TrainOptions:
                 f"batch_size {self.batch_size} exceeds a PPO rollout, n_steps * "
                 f"num_envs = {self.n_steps} * {self.num_envs} = {rollout}",
             )
+
+    @property
+    def randomised(self) -> bool:
+        """Whether the training env differs from the nominal one (a preset, or scales other than 1)."""
+        return self.perturbation is not PerturbationPreset.NOMINAL or self.perturbation_scales != (1.0,)
+
+    def delays(self) -> tuple[int, ...]:
+        """The plant's delay in steps at each of ``perturbation_scales``."""
+        return tuple(PRESETS[self.perturbation].scaled(k).delay_steps for k in self.perturbation_scales)
+
+    def history_length(self) -> int:
+        """D, the commands sent an ``"extended+history"`` policy observes: the largest delay, at least 1."""
+        return max(1, *self.delays())
+
+    def env_kwargs(self, scale: float) -> dict[str, Any]:
+        """The perturbation keyword arguments of an env at ``scale`` (none in the nominal setting)."""
+        if not self.randomised:
+            return {}
+        return {"perturbation": self.perturbation.value, "perturbation_scale": scale}
 
     def validate(self) -> TrainOptions:
         """The options checked again (an instance is checked on construction); returns ``self``."""
@@ -353,7 +441,9 @@ class TrainOptions:
         out = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            out[f.name] = value.value if isinstance(value, Choice) else list(value) if f.name == "net_arch" else value
+            out[f.name] = (
+                value.value if isinstance(value, Choice) else list(value) if isinstance(value, tuple) else value
+            )
         return out
 
     @classmethod
@@ -369,7 +459,12 @@ class TrainOptions:
         unknown = sorted(set(saved) - names)
         if unknown:
             raise OptionsError(unknown[0], f"unknown options {unknown}")
-        legacy = {"ppo_guard": saved.get("guard", True), "activation": "tanh", "label_margin": 0.0, "limit_weight": 0.0}
+        legacy = {
+            "ppo_guard": saved.get("guard", True),
+            "activation": "tanh",
+            "label_margin": 0.0,
+            "limit_weight": 0.0,
+        }
         return cls(**{**legacy, **saved})
 
     @staticmethod

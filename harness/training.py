@@ -60,6 +60,8 @@ def _argument(hint: Any) -> dict[str, Any]:
         return {"metavar": "{" + ",".join(c.value for c in hint) + "}"}
     if hint == tuple[int, ...]:
         return {"type": int, "nargs": "+", "metavar": "N"}
+    if hint == tuple[float, ...]:  # one or more numbers, also comma-separated (the field's check parses them)
+        return {"nargs": "+", "metavar": "X"}
     return {"metavar": "PATH"}
 
 

@@ -93,7 +93,7 @@ def _restamp(path: Path, tmp_path: Path, **changes) -> Path:
         ("a2c", r"unsupported algorithm A2C: PolicyAgent supports PPO, SAC, TD3"),
         ("pendulum", r"action space is \[-2, 2\], not u_R in \[0, 0\.4\] m/s"),
         ("plain_pendulum", r"action space is \[-2, 2\], not u_R in \[0, 0\.4\] m/s"),
-        ("cartpole", r"observation space has 4 values, not 3 \('errors'\) or 10 \('extended'\)"),
+        ("cartpole", r"observation space has 4 values, not 3 \('errors'\), 10 \('extended'\) or 11 to 30"),
     ],
 )
 def test_load_refuses_a_zip_of_another_algorithm_or_env(saved, name, match):
@@ -133,7 +133,7 @@ def test_load_refuses_metadata_that_contradicts_the_model(saved, tmp_path):
     [
         ({"guard": 1}, r"the metadata's guard must be True or False, got 1"),
         ({"guard": "yes"}, r"the metadata's guard must be True or False"),
-        ({"observation": True}, r"observation must be 'errors' or 'extended', got True"),
+        ({"observation": True}, r"observation must be 'errors', 'extended' or 'extended\+history', got True"),
         ({"u_max": True}, r"the metadata's u_max must be a finite positive number of m/s, got True"),
         ({"u_max": -0.4}, r"u_max must be a finite positive number"),
     ],
@@ -147,7 +147,7 @@ def test_load_refuses_bad_metadata_values_and_booleans_as_numbers(saved, tmp_pat
     ("kwargs", "match"),
     [
         ({"guard": 1}, r"guard must be True or False, got 1"),
-        ({"observation": "full"}, r"observation must be 'errors' or 'extended', got 'full'"),
+        ({"observation": "full"}, r"observation must be 'errors', 'extended' or 'extended\+history', got 'full'"),
         ({"u_max": True}, r"u_max must be a finite positive number of m/s, got True"),
         ({"u_max": float("nan")}, r"u_max must be a finite positive number"),
     ],
@@ -379,7 +379,7 @@ def test_save_policy_refuses_bad_arguments_and_leaves_nothing_behind(tmp_path):
     model = _ppo(gym.make("OMRPathFollow-v0"))
     with pytest.raises(ValueError, match=r"guard must be True or False, got 1"):
         save_policy(model, tmp_path / "m.zip", "errors", guard=1)
-    with pytest.raises(ValueError, match=r"observation must be 'errors' or 'extended'"):
+    with pytest.raises(ValueError, match=r"observation must be 'errors', 'extended' or 'extended\+history'"):
         save_policy(model, tmp_path / "m.zip", "full", guard=True)
     with pytest.raises(
         ValueError, match=r"observation='extended' takes 10 values but the policy's observation space has 3"

@@ -248,7 +248,7 @@ BAD_OPTIONS = [
     (["--activation", "gelu"], "--activation must be one of relu, tanh; got 'gelu'"),
     (["--expert", "mpc7"], "--expert must be one of mpc15, mpc3, feasible; got 'mpc7'"),
     (["--paths", "square"], "--paths must be one of eight, circle, circles, random, mix; got 'square'"),
-    (["--observation", "pixels"], "--observation must be one of errors, extended; got 'pixels'"),
+    (["--observation", "pixels"], "--observation must be one of errors, extended, extended+history; got 'pixels'"),
     (["--observation", "extended+history"], "--observation must be one of errors, extended; got 'extended+history'"),
     (["--seed", "x"], "argument --seed: invalid int value: 'x'"),
 ]

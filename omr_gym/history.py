@@ -1,0 +1,101 @@
+"""The last commands sent, as an observation of fixed length whatever the delay.
+
+``observation="extended+history"`` gives the extended observation followed by the d commands
+in flight, so its length depends on the plant's delay d.  A policy trained over several
+delays (domain randomisation over ``perturbation_scale``, whose delay rounds to whole
+steps) needs one length: :class:`CommandHistory` gives the extended observation followed
+by the **last D commands sent** (u_R in m/s, oldest first, zeros at reset), for a fixed D
+at least the env's delay.  Of those D commands the last d are still in flight (the oldest
+of them acts next) and the D - d before them have acted; for d = D it is exactly the env's
+own ``"extended+history"`` observation (``tests/test_history.py``).  The commands are read
+from ``info["action"]``, the u_R the env took (clipped to the action space), which is what
+it queues.
+
+:func:`append_history` is the same for a batch (the training harness's vector wrapper).
+"""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from omr_gym.config import Observation
+from omr_gym.perturbation import MAX_DELAY_STEPS
+from omr_gym.validation import positive_int
+
+__all__ = ["CommandHistory", "append_history", "check_history_length", "history_space"]
+
+
+def check_history_length(length: Any, delay: int) -> int:
+    """``length`` as an int in [max(1, delay), MAX_DELAY_STEPS], or ValueError naming the delay.
+
+    Args:
+        length: D, the number of commands the observation holds.
+        delay: the env's delay d in steps.
+    """
+    d = positive_int("history length", length)
+    if d > MAX_DELAY_STEPS:
+        raise ValueError(f"the history length must be at most {MAX_DELAY_STEPS}, got {d}")
+    if d < delay:
+        raise ValueError(
+            f"the history of {d} commands is shorter than the env's delay of {delay} steps: "
+            "the policy would not see every command in flight"
+        )
+    return d
+
+
+def history_space(base: spaces.Box, length: int, u_max: float) -> spaces.Box:
+    """``base`` (the extended observation's Box) followed by ``length`` commands in [0, u_max]."""
+    low = np.concatenate([base.low, np.zeros(length, np.float32)]).astype(np.float32)
+    high = np.concatenate([base.high, np.full(length, u_max, np.float32)]).astype(np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def append_history(obs: Any, history: np.ndarray) -> np.ndarray:
+    """The observations (n,) or (N, n) followed by the commands (D,) or (N, D), as float32."""
+    return np.concatenate([np.asarray(obs, np.float32), np.asarray(history, np.float32)], axis=-1)
+
+
+class CommandHistory(gym.Wrapper):
+    """The extended observation plus the last ``length`` commands sent (module docstring).
+
+    Args:
+        env: an ``OMRPathFollow-v0`` env with ``observation="extended"``.
+        length: D, at least the env's delay (and at least 1).
+
+    Raises:
+        ValueError: another observation variant, or D below the env's delay.
+    """
+
+    def __init__(self, env: gym.Env, length: int) -> None:
+        super().__init__(env)
+        cfg = env.unwrapped.config  # type: ignore[attr-defined]
+        if cfg.observation is not Observation.EXTENDED:
+            raise ValueError(
+                f"CommandHistory appends the commands to the extended observation; the env gives "
+                f"{cfg.observation.value!r}: build it with observation='extended'"
+            )
+        self.length = check_history_length(length, cfg.plant.delay_steps)
+        self.u_max = float(cfg.u_max)
+        self.observation_space = history_space(env.observation_space, self.length, self.u_max)  # type: ignore[arg-type]
+        self._sent = np.zeros(self.length)
+
+    @property
+    def sent(self) -> np.ndarray:
+        """The last D commands sent, oldest first (a copy)."""
+        return self._sent.copy()
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the env; nothing has been sent (zeros: the robot at rest)."""
+        obs, info = self.env.reset(**kwargs)
+        self._sent = np.zeros(self.length)
+        return append_history(obs, self._sent), info
+
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env and append the u_R it took (``info["action"]``) to the commands sent."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._sent = np.append(self._sent[1:], min(max(float(info["action"]), 0.0), self.u_max))
+        return append_history(obs, self._sent), reward, terminated, truncated, info
