@@ -1,0 +1,231 @@
+"""PPO with domain randomisation: the commands-sent observation, its policies and its training env."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import omr_gym  # noqa: F401  (registers the env)
+from agents.policy import PolicyAgent, read_metadata, save_policy, write_metadata
+from harness.catalogue import agent_spec, make_env
+from harness.pipeline import PPO_SEED, make_vec_env
+from harness.train_options import OptionsError, TrainOptions
+from omr_gym import ENV_ID
+from omr_gym.history import CommandHistory
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "models" / "ppo_dr_omr.zip"
+
+
+def _history_env(length: int = 2, **kwargs) -> CommandHistory:
+    return CommandHistory(gym.make(ENV_ID, observation="extended", **kwargs), length)
+
+
+def _drive(env: gym.Env, seed: int, actions: np.ndarray) -> np.ndarray:
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for u in actions:
+        obs, *_ = env.step(np.array([u]))
+        out.append(obs)
+    return np.array(out)
+
+
+def test_the_history_is_the_env_s_commands_in_flight_at_the_same_delay():
+    actions = np.random.default_rng(1).uniform(-0.1, 0.5, 40)  # some outside the box: the env clips them
+    own = _drive(gym.make(ENV_ID, perturbation="harsh", observation="extended+history"), 3, actions)
+    ours = _drive(_history_env(2, perturbation="harsh"), 3, actions)
+    np.testing.assert_array_equal(own, ours)
+    assert ours.shape == (41, 12)
+    assert ours[0, 10:].tolist() == [0.0, 0.0]  # at rest at reset
+    assert ours[-1, 11] == pytest.approx(np.clip(actions[-1], 0.0, 0.4), abs=1e-7)
+
+
+def test_a_shorter_delay_sees_the_last_commands_sent_which_have_acted():
+    actions = np.array([0.1, 0.2, 0.3])
+    obs = _drive(_history_env(2), 0, actions)  # nominal: no delay
+    np.testing.assert_allclose(obs[:, 10:], [[0, 0], [0, 0.1], [0.1, 0.2], [0.2, 0.3]], atol=1e-7)
+    plain = _drive(gym.make(ENV_ID, observation="extended"), 0, actions)
+    np.testing.assert_array_equal(obs[:, :10], plain)
+
+
+def test_the_history_refuses_a_delay_it_cannot_see_and_another_observation():
+    with pytest.raises(ValueError, match="shorter than the env's delay of 2 steps"):
+        _history_env(1, perturbation="harsh")
+    with pytest.raises(ValueError, match="build it with observation='extended'"):
+        CommandHistory(gym.make(ENV_ID, observation="errors"), 1)
+
+
+@pytest.fixture(scope="module")
+def history_zip(tmp_path_factory):
+    """A tiny PPO on the 2-command history, saved with its perturbation."""
+    from stable_baselines3 import PPO
+
+    env = _history_env(2, perturbation="realistic")
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
+    path = tmp_path_factory.mktemp("dr") / "dr.zip"
+    record = {"preset": "realistic", "scales": [0.0, 1.0, 1.5], "delays": [0, 1, 2]}
+    return save_policy(model, path, "extended+history", guard=False, perturbation=record)
+
+
+def test_an_extended_history_policy_round_trips_through_save_and_load(history_zip):
+    meta = read_metadata(history_zip)
+    assert meta["observation"] == "extended+history" and meta["history_length"] == 2
+    agent = PolicyAgent.load(history_zip)
+    assert (agent.observation, agent.history_length, agent.env_observation) == ("extended+history", 2, "extended")
+    assert agent.perturbation == {"preset": "realistic", "scales": [0.0, 1.0, 1.5], "delays": [0, 1, 2]}
+    env = agent.make_env(perturbation="realistic")
+    agent.check_env(env)
+    obs, info = env.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = env.step(np.array([agent.act(obs, info)]))
+    expected = float(np.clip(agent.model.predict(obs, deterministic=True)[0][0], 0.0, 0.4))
+    assert agent.act(obs, info) == pytest.approx(expected, abs=1e-5)
+
+
+def test_load_refuses_a_history_length_that_contradicts_the_network(history_zip, tmp_path):
+    copy = tmp_path / "bad.zip"
+    copy.write_bytes(history_zip.read_bytes())
+    write_metadata(copy, {**read_metadata(history_zip), "history_length": 1})
+    with pytest.raises(ValueError, match=r"history_length=1 but the policy's observation space has 12 values"):
+        PolicyAgent.load(copy)
+    with pytest.raises(ValueError, match=r"observation='extended' \(10 values\) but the policy's observation space"):
+        PolicyAgent.load(history_zip, observation="extended")
+
+
+def test_the_policy_refuses_an_env_that_does_not_show_its_history(history_zip):
+    agent = PolicyAgent.load(history_zip)
+    with pytest.raises(
+        ValueError, match=r"expects the 'extended\+history' observation \(12 values\) but the env gives 10"
+    ):
+        agent.check_env(gym.make(ENV_ID, observation="extended", perturbation="realistic"))
+    with pytest.raises(ValueError, match=r"gives 11: build the env with agent\.make_env"):
+        agent.check_env(gym.make(ENV_ID, observation="extended+history", perturbation="realistic"))
+    with pytest.raises(ValueError, match="gives 13"):
+        agent.check_env(_history_env(3))
+    with pytest.raises(ValueError, match="shorter than the env's delay of 4 steps"):
+        agent.make_env(perturbation="harsh", perturbation_scale=2.0)
+    agent.check_env(gym.make(ENV_ID, observation="extended+history", perturbation="harsh"))  # its own 2 in flight
+    agent.check_env(agent.make_env())  # nominal, no delay: the last 2 commands sent
+
+
+def test_the_catalogue_builds_the_policy_s_env_under_a_perturbation(history_zip, tmp_path):
+    (tmp_path / "ppo_dr_omr.zip").write_bytes(history_zip.read_bytes())
+    spec = agent_spec("PPO-DR", None, tmp_path)
+    env = make_env(spec, "eight", 50, observation="extended+history", perturbation="realistic")
+    assert isinstance(env, CommandHistory) and env.length == 2
+    assert env.unwrapped.config.plant.delay_steps == 1
+    PolicyAgent.load(spec.model).check_env(env)
+
+
+def test_options_of_domain_randomisation():
+    options = TrainOptions(
+        perturbation="realistic", perturbation_scales="0,0.5,1,1.5", observation="extended+history", num_envs=8
+    )
+    assert options.perturbation_scales == (0.0, 0.5, 1.0, 1.5)
+    assert options.delays() == (0, 1, 1, 2) and options.history_length() == 2
+    assert TrainOptions(perturbation="realistic", perturbation_scales=(0, 0.4)).history_length() == 1
+    assert TrainOptions.from_json(options.to_json()) == options
+    with pytest.raises(OptionsError, match="perturbation_scales must be scales >= 0"):
+        TrainOptions(perturbation_scales="0,-1")
+    with pytest.raises(OptionsError, match=r"perturbation_scales: perturbation_scale 10: Perturbation.slip"):
+        TrainOptions(perturbation="realistic", perturbation_scales=(1, 10))
+    with pytest.raises(OptionsError, match="ppo_guard"):
+        TrainOptions(observation="extended+history", ppo_guard=True)
+
+
+def test_the_randomised_training_env_spreads_the_scales_and_never_uses_evaluation_seeds():
+    options = TrainOptions(
+        perturbation="realistic", perturbation_scales=(0, 1), observation="extended+history", num_envs=4, paths="eight"
+    )
+    env = make_vec_env(options)
+    env.seed(0)  # what SB3 does with the model's seed
+    assert min(env.venv._seeds) >= PPO_SEED
+    obs = env.reset()
+    assert obs.shape == (4, 11)
+    scales = [part.venv.config.perturbation_scale for part in env.venv.envs]
+    assert scales == [0.0, 1.0]
+    for _ in range(3):
+        obs, _, _, _ = env.step(np.full((4, 1), 0.15, np.float32))
+    np.testing.assert_allclose(obs[:, 10], 0.15, rtol=1e-6)
+    # sub-envs grouped by scale: position 3 is scale 1's second (seed PPO_SEED + 3), the single env with that seed
+    single = _history_env(1, perturbation="realistic")
+    expected = _drive(single, PPO_SEED + 3, np.full(3, np.float32(0.15)))[-1]
+    np.testing.assert_allclose(obs[3], expected, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path):
+    args = [
+        "--observation", "extended+history", "--perturbation", "realistic", "--perturbation-scales", "0,1,1.5",
+        "--expert", "feasible", "--bc-episodes", "3", "--bc-steps", "30", "--bc-epochs", "1", "--dagger-rounds", "1",
+        "--dagger-episodes", "2", "--workers", "1", "--total-timesteps", "256", "--num-envs", "4", "--n-steps", "64",
+        "--batch-size", "64", "--eval-freq", "256", "--checkpoint-freq", "256", "--no-progress",
+        "--output-dir", str(tmp_path),
+    ]  # fmt: skip
+    result = subprocess.run([sys.executable, "train.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    (run,) = tmp_path.iterdir()
+    assert json.loads((run / "args.json").read_text())["perturbation_scales"] == [0.0, 1.0, 1.5]
+    for name in ("bc_omr.zip", "ppo_omr.zip"):
+        agent = PolicyAgent.load(run / name)
+        assert (agent.observation, agent.history_length) == ("extended+history", 2)
+        assert agent.perturbation == {"preset": "realistic", "scales": [0.0, 1.0, 1.5], "delays": [0, 1, 2]}
+    assert PolicyAgent.load(run / "ppo_omr.zip").metadata["timesteps"] == 256
+
+
+def test_the_shipped_model_loads_and_acts_in_a_perturbed_env():
+    agent = PolicyAgent.load(SHIPPED)
+    assert agent.observation == "extended+history" and agent.perturbation["preset"] == "realistic"
+    env = agent.make_env(perturbation="realistic", max_episode_steps=200)
+    agent.check_env(env)
+    obs, info = env.reset(seed=0)
+    s0 = info["s"]
+    for _ in range(200):
+        u = agent.act(obs, info)
+        assert 0.0 <= u <= 0.4
+        obs, _, terminated, _, info = env.step(np.array([u]))
+        assert not terminated
+    assert info["s"] - s0 > 1.0  # 10 s along the path at about u_ref (0.2 m/s)
+
+
+class _Probe:
+    """An expert that records what it was asked at."""
+
+    def __init__(self):
+        self.asked = []
+
+    def reset(self):
+        self.asked = []
+
+    def act(self, observation, info):
+        self.asked.append((np.array(info["pose"]), info["s"], "path" in info))
+        return 0.2
+
+
+def test_the_delay_compensated_expert_asks_at_the_true_state_after_the_commands_in_flight():
+    from harness.experts import DelayCompensated
+
+    env = gym.make(ENV_ID, perturbation="harsh", observation="extended")  # 2 steps of delay
+    twin = gym.make(ENV_ID, perturbation="harsh", observation="extended")
+    probe = _Probe()
+    expert = DelayCompensated(probe, env)
+    obs, info = env.reset(seed=5)
+    twin.reset(seed=5)
+    for u in (0.1, 0.3, 0.25):
+        before = np.array(env.unwrapped.state)
+        assert expert.act(obs, info) == 0.2
+        np.testing.assert_array_equal(env.unwrapped.state, before)  # the env itself did not move
+        obs, _, _, _, info = env.step(np.array([u]))
+    # asked at step k: the true pose after the two commands in flight, i.e. the twin's at step k + 2
+    truth = []
+    for u in (0.1, 0.3, 0.25, 0.0, 0.0):
+        truth.append(np.array(twin.step(np.array([u]))[4]["truth"]["pose"]))
+    for k, (pose, _, at_reset) in enumerate(probe.asked):
+        np.testing.assert_allclose(pose, truth[k + 1], atol=1e-12)
+        assert at_reset == (k == 0)
