@@ -249,7 +249,7 @@ BAD_OPTIONS = [
     (["--expert", "mpc7"], "--expert must be one of mpc15, mpc3, feasible; got 'mpc7'"),
     (["--paths", "square"], "--paths must be one of eight, circle, circles, random, mix; got 'square'"),
     (["--observation", "pixels"], "--observation must be one of errors, extended, extended+history; got 'pixels'"),
-    (["--observation", "extended+history"], "--observation must be one of errors, extended; got 'extended+history'"),
+    (["--observation", "extended+history", "--ppo-guard"], "--ppo-guard: the guard inside PPO's env would change"),
     (["--seed", "x"], "argument --seed: invalid int value: 'x'"),
 ]
 
