@@ -229,3 +229,16 @@ def test_the_delay_compensated_expert_asks_at_the_true_state_after_the_commands_
     for k, (pose, _, at_reset) in enumerate(probe.asked):
         np.testing.assert_allclose(pose, truth[k + 1], atol=1e-12)
         assert at_reset == (k == 0)
+
+
+def test_dart_noise_drives_off_the_labels_but_keeps_them_the_expert_s():
+    from agents.bc import Task, collect
+
+    task = [Task("eight", 100_000, 40, (("perturbation", "realistic"),))]
+    clean = collect(task, "feasible", workers=1, history=1)
+    noisy = collect(task, "feasible", workers=1, history=1, action_noise=0.02)
+    sent = noisy.observations[1:, 10]  # the command sent at the step before each sample
+    assert np.abs(sent - noisy.actions[:-1]).max() > 0.005  # the driver is not the label
+    np.testing.assert_allclose(clean.observations[1:, 10], clean.actions[:-1], atol=1e-6)  # without noise it is
+    # the labels are the expert's at the states visited: the largest feasible u_R (capped)
+    np.testing.assert_allclose(noisy.actions, np.minimum(noisy.limits, noisy.actions.max()), rtol=1e-5)
