@@ -2,6 +2,7 @@
 
     python benchmarks/baselines.py                       # 3 seeds of each, the recipes' budgets
     python benchmarks/baselines.py --algos td3 --seeds 1 --steps td3=20000
+    python benchmarks/baselines.py --no-train            # tabulate what results.json holds
 
 Writes ``<out>/results.json`` (kept between calls: runs already there are not repeated),
 ``docs/figures/baselines_learning_curves.png`` and the table's Markdown on stdout (paste it
@@ -12,7 +13,9 @@ into docs/baselines.md, which says how it was made).  MPC15's episode costs are 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -24,11 +27,13 @@ from harness.baselines import (  # noqa: E402
     evaluate_controller,
     mpc_reference,
     plot_learning_curves,
+    seed_table,
     table,
     train,
     train_seed,
 )
 from harness.zoo import load_agent, recipe_hyperparams  # noqa: E402
+from omr_gym.hyperparams import recipe  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -37,9 +42,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3"])
     parser.add_argument("--seeds", type=int, default=3, help="seed indices 0..n-1 (rl-zoo3 seeds 1000, 2000, ...)")
     parser.add_argument("--steps", nargs="*", default=[], help="algo=steps overrides of the recipes' n_timesteps")
-    parser.add_argument("--points", type=int, default=8, help="checkpoints on the learning curve")
+    parser.add_argument("--points", type=int, default=6, help="checkpoints on the learning curve")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "baselines")
     parser.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "baselines_learning_curves.png")
+    parser.add_argument("--no-train", action="store_true", help="only tabulate the runs already in results.json")
     args = parser.parse_args(argv)
 
     budgets = {algo: int(float(recipe_hyperparams(algo)["n_timesteps"])) for algo in args.algos}
@@ -48,25 +54,41 @@ def main(argv: list[str] | None = None) -> None:
     store = args.out / "results.json"
     rows = json.loads(store.read_text()) if store.is_file() else []
     for algo in args.algos:
+        digest = hashlib.sha256(recipe(algo).read_bytes()).hexdigest()[:12]  # a changed recipe trains again
         for index in range(args.seeds):
             seed, steps = train_seed(index), budgets[algo]
-            if any(r["algo"] == algo and r["seed"] == seed and r["steps"] == steps for r in rows):
+            if any(r["algo"] == algo and r["seed"] == seed and r["steps"] == steps and r.get("recipe") == digest
+                   for r in rows):  # fmt: skip
+                continue
+            if args.no_train:
+                print(f"missing: {algo} seed {seed} for {steps} steps", flush=True)
                 continue
             print(f"training {algo} seed {seed} for {steps} steps", flush=True)
             run = train(
-                algo, seed, steps, args.out / f"{algo}_s{seed}_n{steps}", save_freq=max(1, steps // args.points)
+                algo,
+                seed,
+                steps,
+                args.out / f"{algo}_s{seed}_n{steps}_{digest}",
+                save_freq=max(1, steps // args.points),
             )
+            load = os.getloadavg()[0]  # the machine's load at the end of the training
             curve = [
                 (n, evaluate_controller(load_agent(z), held_out=False)["paper"]["cost"])
                 for n, z in checkpoints(run.folder)
             ]
             final = evaluate_controller(load_agent(run.folder))
             curve.append((steps, final["paper"]["cost"]))
-            rows.append({"algo": algo, "seed": seed, "steps": steps, "wall_time_s": run.wall_time_s, "curve": curve,
-                         "final": final, "folder": str(run.folder)})  # fmt: skip
+            rows.append({"algo": algo, "seed": seed, "steps": steps, "wall_time_s": run.wall_time_s, "load": load,
+                         "recipe": digest, "curve": curve, "final": final, "folder": str(run.folder)})  # fmt: skip
             store.write_text(json.dumps(rows, indent=1))
-    selected = [r for r in rows if r["algo"] in args.algos and r["steps"] == budgets[r["algo"]]]
+    digests = {algo: hashlib.sha256(recipe(algo).read_bytes()).hexdigest()[:12] for algo in args.algos}
+    selected = [
+        r for r in rows
+        if r["algo"] in args.algos and r["steps"] == budgets[r["algo"]] and r.get("recipe") == digests[r["algo"]]
+    ]  # fmt: skip
     print(table(selected, reference))
+    print()
+    print(seed_table(selected, reference))
     plot_learning_curves(selected, reference, args.figure)
 
 

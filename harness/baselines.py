@@ -43,6 +43,7 @@ __all__ = [
     "plot_learning_curves",
     "ratios",
     "saturated_fraction",
+    "seed_table",
     "table",
     "train",
     "train_seed",
@@ -242,9 +243,9 @@ def saturated_fraction(result: Mapping[str, Any]) -> float:
     return float(sum(counts)) / (1200.0 * len(counts))
 
 
-def _mean_std(values: Sequence[float]) -> str:
+def _mean_std(values: Sequence[float], digits: int = 3) -> str:
     v = np.asarray(values, dtype=float)
-    return f"{v.mean():.3f} ± {v.std():.3f}" if len(v) > 1 else f"{v.mean():.3f}"
+    return f"{v.mean():.{digits}f} ± {v.std():.{digits}f}" if len(v) > 1 else f"{v.mean():.{digits}f}"
 
 
 def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> str:
@@ -277,13 +278,40 @@ def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> st
         mine = [row for row in rows if row["algo"] == algo]
         rs = [ratios(row["final"], reference) for row in mine]
         cells = [_mean_std([r[key] for r in rs]) for key in ("paper", "held_out", "eight", "circle", "random")]
-        sat = _mean_std([row["final"]["paper"]["saturated"] for row in mine])
+        sat = _mean_std([row["final"]["paper"]["saturated"] for row in mine], digits=0)
         held = np.mean([saturated_fraction(row["final"]) for row in mine])
         steps = ", ".join(sorted({str(row["steps"]) for row in mine}))
-        wall = _mean_std([row["wall_time_s"] for row in mine]).replace(".000", "") + " s"
+        wall = _mean_std([row["wall_time_s"] for row in mine], digits=0) + " s"
         lines.append(
             f"| {algo.upper()} | {len(mine)} ({', '.join(str(row['seed']) for row in mine)}) | {steps} | {wall} "
             f"| {' | '.join(cells)} | {sat} | {held:.1%} |"
+        )
+    return "\n".join(lines)
+
+
+def seed_table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> str:
+    """The Markdown table of every run: one line per algorithm and seed, with its wall time and load.
+
+    Args:
+        rows: As :func:`table`, optionally with ``load``: the 1-minute load average at the end
+            of the training.
+        reference: MPC15's costs.
+
+    Returns:
+        The table's Markdown.
+    """
+    lines = [
+        "| algorithm | seed | env steps | wall time | load | paper | held-out (all 60) | eight | circle | random "
+        "| paper saturated steps | held-out saturated |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in sorted(rows, key=lambda r: (r["algo"], r["seed"])):
+        r = ratios(row["final"], reference)
+        load = f"{row['load']:.1f}" if "load" in row else "-"
+        cells = " | ".join(f"{r[key]:.3f}" for key in ("paper", "held_out", "eight", "circle", "random"))
+        lines.append(
+            f"| {row['algo'].upper()} | {row['seed']} | {row['steps']} | {row['wall_time_s']:.0f} s | {load} "
+            f"| {cells} | {row['final']['paper']['saturated']} | {saturated_fraction(row['final']):.1%} |"
         )
     return "\n".join(lines)
 
@@ -318,6 +346,7 @@ def plot_learning_curves(
         ls="--",
         label="constant u_ref",
     )
+    ax.set_xscale("log")  # off-policy budgets are a tenth of PPO's
     ax.set_yscale("log")
     ax.set_xlabel("env steps")
     ax.set_ylabel("paper-scenario cost / MPC15's")
