@@ -4,17 +4,18 @@
 # action_scale unit: the action is in [-1, 1], mapped onto u_R in [0, u_max]; the Gaussian
 # policy's initial mean 0 is u_R = 0.2 m/s = u_ref (the physical Box(0, 0.4) would start it
 # at a standstill). The extended observation carries the path's curvature ahead and the
-# largest feasible u_R, what a policy needs to slow down before a bend on any path; training
-# on the paper's eight leaves the circle and the random curves of the evaluation unseen. Only the reward
+# largest feasible u_R, what a policy needs to slow down before a bend on any path; path
+# random draws a new closed curve at every reset, so the policy sees bends of every kind
+# (the eight and the circle of the evaluation stay unseen). Only the reward
 # is normalised (VecNormalize): the model zip alone is then the policy, with no statistics
 # to carry (the observation is bounded and of order one).
 OMRPathFollow-v0:
   env_kwargs:
     action_scale: unit
     observation: extended
-    path: eight
+    path: random
   n_envs: 8
-  n_timesteps: !!float 3e5
+  n_timesteps: !!float 8e5
   policy: MlpPolicy
   n_steps: 256
   batch_size: 256

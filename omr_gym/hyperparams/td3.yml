@@ -2,16 +2,18 @@
 #   python -m rl_zoo3.train --algo td3 --env OMRPathFollow-v0 --gym-packages omr_gym \
 #     --conf-file "$(python -c 'import omr_gym.hyperparams as h; print(h.recipe("td3"))')"
 # action_scale unit: the actor's tanh spans [-1, 1], mapped onto u_R in [0, u_max]. The
-# extended observation carries the curvature ahead and the largest feasible u_R; training on
-# the paper's eight leaves the circle and the random curves of the evaluation unseen. No normalisation:
-# the observation is bounded and of order one and the stage costs are below one, so the zip
-# alone is the policy.
+# extended observation carries the curvature ahead and the largest feasible u_R; path random
+# draws a new closed curve at every reset (the eight and the circle of the evaluation stay
+# unseen). 4 sub-envs, 2 gradient steps per vector step (one per 2 env steps). Only the
+# reward is normalised (the stage costs are of order 1e-3): the observation is bounded and of
+# order one, so the zip alone is the policy.
 OMRPathFollow-v0:
   env_kwargs:
     action_scale: unit
     observation: extended
-    path: eight
-  n_timesteps: !!float 2e4
+    path: random
+  n_envs: 4
+  n_timesteps: !!float 6e4
   policy: MlpPolicy
   learning_rate: !!float 1e-3
   buffer_size: 100000
@@ -20,7 +22,8 @@ OMRPathFollow-v0:
   gamma: 0.99
   tau: 0.005
   train_freq: 1
-  gradient_steps: 1
+  gradient_steps: 2
   noise_type: normal
   noise_std: 0.1
+  normalize: "{'norm_obs': False, 'norm_reward': True}"
   policy_kwargs: "dict(net_arch=[64, 64])"
