@@ -116,32 +116,12 @@ def perturbation_record(options: TrainOptions) -> dict[str, Any]:
 def make_vec_env(options: TrainOptions) -> VecEnv:
     """PPO's training env: the batched env on the path distribution, seeded from ``PPO_SEED``.
 
-    Under domain randomisation (or with the history observation), one batched env per scale
-    side by side (:func:`make_randomised_vec_env`).
-    """
-    if options.randomised or history_of(options):
-        return make_randomised_vec_env(options)
-    specs = [make_path_spec(s) for s in path_counts(options.paths, options.num_envs)]
-    venv = OMRPathFollowVectorEnv(
-        num_envs=options.num_envs,
-        paths=specs,
-        observation=options.observation.value,
-        wheel_penalty=options.wheel_penalty,
-    )
-    env: VecEnv = SB3VecEnv(venv, info_keys=("saturated",))
-    env.seed(PPO_SEED + 1000 * options.seed)
-    if options.ppo_guard:
-        env = SB3WheelLimitGuard(env)
-    return env  # SB3VecEnv records episodes as SB3's Monitor does: no VecMonitor needed
-
-
-def make_randomised_vec_env(options: TrainOptions) -> VecEnv:
-    """Sub-env i on path ``path_counts(...)[i]`` at scale :func:`scale_of` (i), grouped by scale.
-
-    Each scale's sub-envs are one batched env; the groups stand side by side in a
-    :class:`~harness.dr_env.ConcatVecEnv` (seeded ``PPO_SEED + 1000 * seed + i``, also when
-    SB3 re-seeds it with the model's seed), behind :class:`~harness.dr_env.VecCommandHistory`
-    with the history observation.
+    Sub-env i on path ``path_counts(...)[i]`` at scale :func:`scale_of` (i); each scale's
+    sub-envs are one batched env, the groups side by side in a
+    :class:`~harness.dr_env.ConcatVecEnv` (one group without domain randomisation), seeded
+    ``PPO_SEED + 1000 * seed + i`` also when SB3 re-seeds it with the model's seed (which
+    would otherwise reset sub-env i with seed i, an evaluation start), behind
+    :class:`~harness.dr_env.VecCommandHistory` with the history observation.
     """
     specs = path_counts(options.paths, options.num_envs)
     history = history_of(options)

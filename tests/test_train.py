@@ -13,6 +13,7 @@ import pytest
 
 import omr_gym  # noqa: F401  (registers the env)
 from agents.policy import PolicyAgent, read_metadata
+from omr_gym import ENV_ID
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "ppo_omr.zip"
@@ -491,3 +492,20 @@ def test_ctrl_c_during_ppo_exits_130_with_a_loadable_checkpoint_that_resumes_to_
     assert 4096 <= final["timesteps"] < 4096 + 4 * 64  # the saved total, to the rollout it falls in
     args = json.loads((run_dir / "args.json").read_text())
     assert args["total_timesteps"] == 4096 and args["extra"]["resumed"][0]["timesteps"] == steps
+
+
+def test_ppo_never_trains_on_an_evaluation_start_even_after_sb3_reseeds_its_env(tmp_path):
+    """SB3's ``PPO(seed=s)`` calls ``env.seed(s)``: the training env must still start from seeds >= PPO_SEED."""
+    from harness.pipeline import PPO_SEED, make_ppo, make_vec_env
+    from harness.train_options import TrainOptions
+
+    options = TrainOptions(num_envs=4, paths="eight", seed=2)
+    env = make_vec_env(options)
+    make_ppo(options, env, tmp_path)  # re-seeds env with the model's seed, 2
+    obs = env.reset()
+    for i in range(options.num_envs):
+        single = gym.make(ENV_ID, path="eight", observation="extended")
+        start, _ = single.reset(seed=PPO_SEED + 1000 * options.seed + i)
+        np.testing.assert_array_equal(obs[i], start)
+        evaluation, _ = single.reset(seed=i)  # what sub-env i started from before
+        assert not np.array_equal(obs[i], evaluation)
