@@ -1,7 +1,8 @@
-"""SB3 callbacks of the PPO stage: evaluation against MPC15, atomic checkpoints, a progress bar."""
+"""SB3 callbacks of the PPO stage: evaluation against MPC15, validation selection, checkpoints, a progress bar."""
 
 from __future__ import annotations
 
+import copy
 import json
 import sys
 from collections.abc import Callable
@@ -16,7 +17,7 @@ from agents.policy import PolicyAgent
 from harness.files import write_text_atomic
 from harness.policy_eval import paper_episode
 
-__all__ = ["EvaluateAgainstMPC", "PeriodicCheckpoint", "ProgressBar"]
+__all__ = ["EvaluateAgainstMPC", "PeriodicCheckpoint", "ProgressBar", "SelectOnValidation"]
 
 
 class EvaluateAgainstMPC(BaseCallback):
@@ -84,6 +85,56 @@ class EvaluateAgainstMPC(BaseCallback):
             self.logger.record("eval/cost_ratio_mpc15_unguarded", entry["unguarded"]["cost_ratio_mpc15"])
         self.history.append(entry)
         write_text_atomic(self.evaluations_file, json.dumps(self.history, indent=2))
+        return entry
+
+
+class SelectOnValidation(BaseCallback):
+    """Keep the policy weights with the lowest validation score; the model ends with them.
+
+    It scores the policy at the first step (before any update: the starting policy), every
+    ``every`` steps and at the end of training, with ``score(model.policy)`` (a dict with
+    ``"cost"``, lower is better; :func:`harness.validation.validation_cost`), keeps a copy of
+    the weights of the best one (the earliest on a tie), writes every score to
+    ``scores_file`` (atomically) and logs ``validation/cost``.  At the end of training the
+    policy's weights are those of the best score.
+
+    Args:
+        every: PPO steps between scores.
+        score: the validation score of a policy.
+        scores_file: the JSON file of the scores.
+    """
+
+    def __init__(self, every: int, score: Callable[[Any], dict[str, Any]], scores_file: Path) -> None:
+        super().__init__()
+        self.every = every
+        self.score = score
+        self.scores_file = scores_file
+        self.scores: list[dict[str, Any]] = []
+        self.best: dict[str, Any] | None = None
+        self._best_state: dict[str, Any] | None = None
+        self._next = 0
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._next = self.num_timesteps + self.every
+            self.evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.evaluate()
+        if self._best_state is not None:
+            self.model.policy.load_state_dict(self._best_state)
+        write_text_atomic(self.scores_file, json.dumps({"scores": self.scores, "selected": self.best}, indent=2))
+
+    def evaluate(self) -> dict[str, Any]:
+        """Score the policy now (keeping its weights if best); returns the entry."""
+        entry = {"timesteps": int(self.num_timesteps), **self.score(self.model.policy)}
+        self.logger.record("validation/cost", entry["cost"])
+        self.scores.append(entry)
+        if self.best is None or entry["cost"] < self.best["cost"]:
+            self.best = entry
+            self._best_state = copy.deepcopy(self.model.policy.state_dict())
+        write_text_atomic(self.scores_file, json.dumps({"scores": self.scores, "selected": self.best}, indent=2))
         return entry
 
 

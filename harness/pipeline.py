@@ -51,13 +51,14 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents.bc import Demonstrations, Task, collect, fit_policy, make_path_spec, worker_pool
 from agents.policy import PolicyAgent, numpy_mlp, save_policy
-from harness.callbacks import EvaluateAgainstMPC, PeriodicCheckpoint, ProgressBar
+from harness.callbacks import EvaluateAgainstMPC, PeriodicCheckpoint, ProgressBar, SelectOnValidation
 from harness.dr_env import ConcatVecEnv, VecCommandHistory
 from harness.experts import delay_compensated
 from harness.files import write_text_atomic
 from harness.model_io import saved_timesteps
 from harness.policy_eval import mpc_reference, paper_episode, paper_line
 from harness.train_options import Activation, OptionsError, TrainOptions, path_counts
+from harness.validation import validation_cost
 from omr_gym import ENV_ID
 from omr_gym.config import Observation
 from omr_gym.sb3 import SB3VecEnv, SB3WheelLimitGuard
@@ -313,6 +314,17 @@ def train_ppo(
         ),
         progress,
     ]
+    if options.validation_episodes > 0 and not options.randomised and not history_of(options):
+        callbacks.insert(
+            1,
+            SelectOnValidation(
+                options.eval_freq,
+                lambda policy: validation_cost(
+                    policy, options, options.validation_episodes, options.validation_far_share
+                ),
+                run_dir / "validation.json",
+            ),
+        )
     try:
         _say(f"PPO: from step {model.num_timesteps} to {options.total_timesteps}")
         model.learn(remaining, callback=callbacks, reset_num_timesteps=model.num_timesteps == 0, tb_log_name="ppo")

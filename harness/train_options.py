@@ -351,7 +351,15 @@ class TrainOptions:
     n_steps: int = field(default=256, metadata=_doc("PPO rollout length per sub-env", positive_int))
     batch_size: int = field(default=1024, metadata=_doc("PPO minibatch size (2 .. n_steps * num_envs)", _batch))
     n_epochs: int = field(default=5, metadata=_doc("PPO epochs per rollout", positive_int))
-    clip_range: float = field(default=0.1, metadata=_doc("PPO clip range", positive_float))
+    clip_range: float = field(
+        default=0.01,
+        metadata=_doc(
+            "PPO clip range (small: with the cloned policy's std of 0.0067 m/s a ratio of 1.01 is a step of "
+            "~0.1 std, so each update only nudges the clone; 0.1 let PPO trade away the paper scenario's "
+            "far-start transient)",
+            positive_float,
+        ),
+    )
     gamma: float = field(default=0.99, metadata=_doc("discount, in (0, 1]", _discount))
     gae_lambda: float = field(default=0.95, metadata=_doc("PPO's GAE lambda, in (0, 1]", _discount))
     log_std_init: float = field(
@@ -373,6 +381,24 @@ class TrainOptions:
         metadata=_doc(
             "training-only wheel_penalty of the env, felt by PPO (the evaluation uses the default env, w = 0)",
             non_negative_float,
+        ),
+    )
+    validation_episodes: int = field(
+        default=32,
+        metadata=_doc(
+            "PPO's validation starts (seeds 400000 up, never an evaluation start): the run keeps the policy "
+            "weights, among the starting policy's and those every --eval-freq steps and at the end, with the "
+            "lowest mean episode cost on them (raw network, clip saturation, wheel_penalty 0; harness.validation); "
+            "0: no selection, the last weights; nominal runs only (ignored under --perturbation or extended+history)",
+            non_negative_int,
+        ),
+    )
+    validation_far_share: float = field(
+        default=0.25,
+        metadata=_doc(
+            "share of the validation starts moved a further 0.5-1.0 m from the path (a long transient at the "
+            "wheel limit, as from the paper's start), in [0, 1)",
+            _margin,
         ),
     )
     eval_freq: int = field(
@@ -465,7 +491,7 @@ class TrainOptions:
         if unknown:
             raise OptionsError(unknown[0], f"unknown options {unknown}")
         legacy = {"ppo_guard": saved.get("guard", True), "activation": "tanh", "label_margin": 0.0, "limit_weight": 0.0}
-        legacy |= {"bc_batch_size": 256, "bc_learning_rate": 1e-3}
+        legacy |= {"bc_batch_size": 256, "bc_learning_rate": 1e-3, "clip_range": 0.1, "validation_episodes": 0}
         return cls(**{**legacy, **saved})
 
     @staticmethod

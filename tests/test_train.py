@@ -509,3 +509,69 @@ def test_ppo_never_trains_on_an_evaluation_start_even_after_sb3_reseeds_its_env(
         np.testing.assert_array_equal(obs[i], start)
         evaluation, _ = single.reset(seed=i)  # what sub-env i started from before
         assert not np.array_equal(obs[i], evaluation)
+
+
+def test_validation_starts_are_fresh_far_where_asked_and_the_score_is_the_episode_cost():
+    from stable_baselines3 import PPO
+
+    from harness.train_options import TrainOptions
+    from harness.validation import VALIDATION_SEED, validation_cost
+
+    assert VALIDATION_SEED >= 100_000  # above every evaluation seed, apart from the training seeds
+    env = gym.make(ENV_ID, observation="extended")
+    model = PPO("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
+    options = TrainOptions(paths="circle", progress=False)
+    near = validation_cost(model.policy, options, episodes=4, far_share=0.0, steps=50)
+    far = validation_cost(model.policy, options, episodes=4, far_share=0.5, steps=50)
+    again = validation_cost(model.policy, options, episodes=4, far_share=0.5, steps=50)
+    assert near["episodes"] == 4 and far == again  # deterministic
+    assert far["cost"] > near["cost"]  # two of the four starts moved 0.5-1.0 m further out
+    # Sub-env 1 is never far: its episode is the single env's from seed VALIDATION_SEED + 1.
+    one = validation_cost(model.policy, options, episodes=2, far_share=0.0, steps=50)
+    from agents.policy import forward, numpy_mlp
+
+    layers, costs = numpy_mlp(model.policy), []
+    for k in range(2):
+        single = gym.make(ENV_ID, observation="extended", path="circle", saturation="clip", max_episode_steps=50)
+        obs, _ = single.reset(seed=VALIDATION_SEED + k)
+        total = 0.0
+        for _ in range(50):
+            u = float(np.clip(forward(layers, obs.astype(np.float64))[0], 0.0, 0.4))
+            obs, reward, terminated, truncated, _ = single.step(np.array([u], dtype=np.float32))
+            total -= reward
+            if terminated or truncated:
+                break
+        costs.append(total)
+    assert one["cost"] == pytest.approx(np.mean(costs), rel=1e-5)
+
+
+def test_select_on_validation_ends_with_the_best_scored_weights(tmp_path):
+    import torch
+    from stable_baselines3 import PPO
+
+    from harness.callbacks import SelectOnValidation
+
+    env = gym.make(ENV_ID, observation="extended")
+    model = PPO(
+        "MlpPolicy",
+        env,
+        n_steps=64,
+        batch_size=64,
+        learning_rate=1e-2,
+        policy_kwargs={"net_arch": [8]},
+        seed=0,
+        device="cpu",
+    )
+    start = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    calls = []
+
+    def score(policy):  # the starting weights score best, every later one worse
+        calls.append(1)
+        return {"cost": float(len(calls))}
+
+    select = SelectOnValidation(64, score, tmp_path / "validation.json")
+    model.learn(256, callback=select)
+    assert len(calls) >= 3
+    assert any(not torch.equal(start[k], v) for k, v in select.model.policy.state_dict().items()) is False
+    saved = json.loads((tmp_path / "validation.json").read_text())
+    assert saved["selected"]["timesteps"] <= 1 and len(saved["scores"]) == len(calls)
