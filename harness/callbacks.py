@@ -96,7 +96,8 @@ class SelectOnValidation(BaseCallback):
     ``"cost"``, lower is better; :func:`harness.validation.validation_cost`), keeps a copy of
     the weights of the best one (the earliest on a tie), writes every score to
     ``scores_file`` (atomically) and logs ``validation/cost``.  At the end of training the
-    policy's weights are those of the best score.
+    policy's weights are those of the best score.  A resumed run selects afresh, among the
+    checkpoint's weights and the later ones.
 
     Args:
         every: PPO steps between scores.
