@@ -354,9 +354,8 @@ class TrainOptions:
     clip_range: float = field(
         default=0.01,
         metadata=_doc(
-            "PPO clip range (small: with the cloned policy's std of 0.0067 m/s a ratio of 1.01 is a step of "
-            "~0.1 std, so each update only nudges the clone; 0.1 let PPO trade away the paper scenario's "
-            "far-start transient)",
+            "PPO clip range (small, so that each update moves the cloned policy only a little; at 0.1 PPO made "
+            "the clone worse on the paper scenario, docs/training.md)",
             positive_float,
         ),
     )
