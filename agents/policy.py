@@ -11,7 +11,9 @@ training arguments (:func:`save_policy` writes it).  Callers build the env with
 A ``"extended+history"`` policy with history length D observes the extended observation
 followed by the last D commands sent (:class:`omr_gym.history.CommandHistory`): for a plant
 delay d <= D the last d of them are in flight.  It was trained over several delays
-(domain randomisation), so its env may have any delay up to D; :meth:`PolicyAgent.wrap_env`
+(domain randomisation), so its env may have any delay up to D (a longer one runs with a
+UserWarning: the policy then sees only the last D commands in flight, outside what it was
+trained for, as a robustness sweep asks); :meth:`PolicyAgent.wrap_env`
 adds the history to an ``"extended"`` env, and an env whose own ``"extended+history"``
 holds exactly D commands (delay D) is accepted as it is.
 
@@ -762,7 +764,7 @@ class PolicyAgent:
         """``env`` (built with ``observation=agent.env_observation``) as the policy observes it.
 
         An ``"extended+history"`` policy gets :class:`omr_gym.history.CommandHistory` with its
-        history length D (the env's delay must not exceed D); other policies take ``env`` as it is.
+        history length D (a delay over D warns); other policies take ``env`` as it is.
 
         Raises:
             ValueError: The env's observation variant or delay does not fit.

@@ -16,6 +16,7 @@ it queues.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -30,7 +31,7 @@ __all__ = ["CommandHistory", "append_history", "check_history_length", "history_
 
 
 def check_history_length(length: Any, delay: int) -> int:
-    """``length`` as an int in [max(1, delay), MAX_DELAY_STEPS], or ValueError naming the delay.
+    """``length`` as an int in [1, MAX_DELAY_STEPS]; a UserWarning when it is shorter than ``delay``.
 
     Args:
         length: D, the number of commands the observation holds.
@@ -39,10 +40,12 @@ def check_history_length(length: Any, delay: int) -> int:
     d = positive_int("history length", length)
     if d > MAX_DELAY_STEPS:
         raise ValueError(f"the history length must be at most {MAX_DELAY_STEPS}, got {d}")
-    if d < delay:
-        raise ValueError(
+    if d < delay:  # allowed (a robustness sweep goes past the training delays), but said
+        warnings.warn(
             f"the history of {d} commands is shorter than the env's delay of {delay} steps: "
-            "the policy would not see every command in flight"
+            f"the policy sees only the last {d} of the {delay} commands in flight",
+            UserWarning,
+            stacklevel=3,
         )
     return d
 

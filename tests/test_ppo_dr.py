@@ -55,8 +55,9 @@ def test_a_shorter_delay_sees_the_last_commands_sent_which_have_acted():
 
 
 def test_the_history_refuses_a_delay_it_cannot_see_and_another_observation():
-    with pytest.raises(ValueError, match="shorter than the env's delay of 2 steps"):
-        _history_env(1, perturbation="harsh")
+    with pytest.warns(UserWarning, match="shorter than the env's delay of 2 steps: the policy sees only the last 1"):
+        env = _history_env(1, perturbation="harsh")  # allowed: a sweep past the training delays
+    assert env.observation_space.shape == (11,)
     with pytest.raises(ValueError, match="build it with observation='extended'"):
         CommandHistory(gym.make(ENV_ID, observation="errors"), 1)
 
@@ -108,7 +109,7 @@ def test_the_policy_refuses_an_env_that_does_not_show_its_history(history_zip):
         agent.check_env(gym.make(ENV_ID, observation="extended+history", perturbation="realistic"))
     with pytest.raises(ValueError, match="gives 13"):
         agent.check_env(_history_env(3))
-    with pytest.raises(ValueError, match="shorter than the env's delay of 4 steps"):
+    with pytest.warns(UserWarning, match="shorter than the env's delay of 4 steps"):
         agent.make_env(perturbation="harsh", perturbation_scale=2.0)
     agent.check_env(gym.make(ENV_ID, observation="extended+history", perturbation="harsh"))  # its own 2 in flight
     agent.check_env(agent.make_env())  # nominal, no delay: the last 2 commands sent
