@@ -20,7 +20,29 @@ from harness.policy_eval import paper_episode
 __all__ = ["EvaluateAgainstMPC", "PeriodicCheckpoint", "ProgressBar", "SelectOnValidation"]
 
 
-class EvaluateAgainstMPC(BaseCallback):
+class _Periodic(BaseCallback):
+    """Calls :meth:`evaluate` at the first step, every ``every`` steps and at the end of training."""
+
+    def __init__(self, every: int) -> None:
+        super().__init__()
+        self.every = every
+        self._next = 0
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._next = self.num_timesteps + self.every
+            self.evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.evaluate()
+
+    def evaluate(self) -> dict[str, Any]:
+        """The periodic work; returns its record."""
+        raise NotImplementedError
+
+
+class EvaluateAgainstMPC(_Periodic):
     """The deterministic policy against MPC15 on the paper scenario, with and without the guard.
 
     It evaluates at the first step, every ``every`` steps and at the end; each result is
@@ -46,23 +68,12 @@ class EvaluateAgainstMPC(BaseCallback):
         reference: dict[str, Any] | None,
         history: list[dict[str, Any]],
     ) -> None:
-        super().__init__()
-        self.every = every
+        super().__init__(every)
         self.observation = observation
         self.guard = guard
         self.evaluations_file = evaluations_file
         self.reference = reference
         self.history = history
-        self._next = 0
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps >= self._next:
-            self._next = self.num_timesteps + self.every
-            self.evaluate()
-        return True
-
-    def _on_training_end(self) -> None:
-        self.evaluate()
 
     def evaluate(self) -> dict[str, Any]:
         """Evaluate the model now; returns the new history entry."""
@@ -88,7 +99,7 @@ class EvaluateAgainstMPC(BaseCallback):
         return entry
 
 
-class SelectOnValidation(BaseCallback):
+class SelectOnValidation(_Periodic):
     """Keep the policy weights with the lowest validation score; the model ends with them.
 
     It scores the policy at the first step (before any update: the starting policy), every
@@ -106,23 +117,15 @@ class SelectOnValidation(BaseCallback):
     """
 
     def __init__(self, every: int, score: Callable[[Any], dict[str, Any]], scores_file: Path) -> None:
-        super().__init__()
-        self.every = every
+        super().__init__(every)
         self.score = score
         self.scores_file = scores_file
         self.scores: list[dict[str, Any]] = []
         self.best: dict[str, Any] | None = None
         self._best_state: dict[str, Any] | None = None
-        self._next = 0
-
-    def _on_step(self) -> bool:
-        if self.num_timesteps >= self._next:
-            self._next = self.num_timesteps + self.every
-            self.evaluate()
-        return True
 
     def _on_training_end(self) -> None:
-        self.evaluate()
+        super()._on_training_end()
         if self._best_state is not None:
             self.model.policy.load_state_dict(self._best_state)
         write_text_atomic(self.scores_file, json.dumps({"scores": self.scores, "selected": self.best}, indent=2))
