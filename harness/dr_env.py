@@ -21,6 +21,7 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepReturn, VecEnvWrapper
 
 from omr_gym.history import append_history, history_space
+from omr_gym.sb3 import vec_indices
 
 __all__ = ["ConcatVecEnv", "VecCommandHistory"]
 
@@ -84,11 +85,7 @@ class ConcatVecEnv(VecEnv):
             env.close()
 
     def _indices(self, indices: int | Iterable[int] | None) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, (int, np.integer)):
-            return [int(indices)]
-        return [int(i) for i in indices]
+        return vec_indices(indices, self.num_envs)
 
     def _locate(self, indices: int | Iterable[int] | None) -> list[tuple[VecEnv, int]]:
         out = []

@@ -21,7 +21,7 @@ from omr_gym.guard import guard_speed
 from omr_gym.info import INFO_KEYS, STATE_KEYS
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
-__all__ = ["SB3VecEnv", "SB3WheelLimitGuard"]
+__all__ = ["SB3VecEnv", "SB3WheelLimitGuard", "vec_indices"]
 
 #: Keys of the env's info that SB3VecEnv can copy into its per-env info dicts.
 COPYABLE_KEYS = tuple(k.name for k in INFO_KEYS if k.when != "reset")
@@ -132,11 +132,7 @@ class SB3VecEnv(VecEnv):
         self.venv.close()
 
     def _indices(self, indices: int | Iterable[int] | None) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, (int, np.integer)):
-            return [int(indices)]
-        return [int(i) for i in indices]
+        return vec_indices(indices, self.num_envs)
 
     def get_attr(self, attr_name: str, indices: int | Iterable[int] | None = None) -> list[Any]:
         """Attributes of the batched env (the same for every sub-env; ``"path"``: each one's)."""
@@ -215,3 +211,12 @@ class SB3WheelLimitGuard(VecEnvWrapper):
 
 def _column(mask: np.ndarray, values: np.ndarray) -> np.ndarray:
     return mask.reshape(mask.shape + (1,) * (np.ndim(values) - 1))
+
+
+def vec_indices(indices: int | Iterable[int] | None, num_envs: int) -> list[int]:
+    """SB3's ``indices`` argument (None: every sub-env, one index, or several) as a list."""
+    if indices is None:
+        return list(range(num_envs))
+    if isinstance(indices, (int, np.integer)):
+        return [int(indices)]
+    return [int(i) for i in indices]
