@@ -686,8 +686,35 @@ class _Model:
         )
 
 
+#: Compiled models of this process, by (serialised model, compiler flags): at most this many.
+COMPILED_CACHE_SIZE = 16
+_COMPILED: dict[tuple[str, tuple[str, ...]], ca.Function] = {}
+
+
 def _compile(fn: ca.Function, inputs, outputs, flags) -> tuple[ca.Function, bool]:
-    """``fn`` compiled by the system C compiler through CasADi's JIT, or ``fn`` itself."""
+    """``fn`` compiled by the system C compiler through CasADi's JIT, or ``fn`` itself.
+
+    A process compiles each model once: the compiled function is kept under the model's
+    serialisation (its whole expression graph, so horizon, weights, paths' parameters and
+    prediction model all enter the key) and the flags, and the next agent with the same
+    model reuses it (an evaluation grid builds one agent per episode).  Each agent binds
+    its own buffers (:func:`_bind`), so agents sharing a compiled function do not share
+    state.  The oldest entry goes when :data:`COMPILED_CACHE_SIZE` are kept.
+    """
+    key = (fn.serialize(), tuple(flags))
+    cached = _COMPILED.get(key)
+    if cached is not None:
+        return cached, True
+    compiled, ok = _jit(fn, inputs, outputs, flags)
+    if ok:
+        while len(_COMPILED) >= COMPILED_CACHE_SIZE:
+            del _COMPILED[next(iter(_COMPILED))]
+        _COMPILED[key] = compiled
+    return compiled, ok
+
+
+def _jit(fn: ca.Function, inputs, outputs, flags) -> tuple[ca.Function, bool]:
+    """One compilation of ``fn`` (:func:`_compile`), or ``fn`` when there is no compiler."""
     directory = tempfile.mkdtemp(prefix="omr_mpc_jit_")
     opts: dict[str, Any] = {
         "jit": True,
