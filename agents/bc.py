@@ -229,6 +229,7 @@ class _Job:
     history: int = 0
     expert_wrapper: Callable[[Controller, gym.Env], Controller] | None = None
     action_noise: float = 0.0
+    design: bool = False
 
 
 class NoisyExpert:
@@ -268,13 +269,13 @@ def _worker_setup() -> None:
 def _task_env(job: _Job) -> tuple[RewardLog, Controller]:
     """The worker's env and expert for the job's path (built once per path, expert and env)."""
     kwargs = {**job.env_kwargs, **dict(job.task.env_kwargs)}
-    key = (job.task.path, job.expert, job.observation, tuple(sorted(kwargs.items())), job.history)
+    key = (job.task.path, job.expert, job.observation, tuple(sorted(kwargs.items())), job.history, job.design)
     if key not in _CACHE:
         observation = "extended" if job.history else job.observation
         spec = job.task.path
         path: Any = spec if spec == "random" else _PATHS.setdefault(spec, make_env_path(make_path_spec(spec), None, 0))
         base = gym.make(ENV_ID, path=path, observation=observation, max_episode_steps=10**9, **kwargs)
-        env = RewardLog(CommandHistory(base, job.history) if job.history else base)
+        env = RewardLog(CommandHistory(base, job.history, job.design) if job.history else base)
         expert_key = (spec, job.expert, job.observation, job.history, tuple(sorted(job.env_kwargs.items())))
         if expert_key not in _EXPERTS:
             # A random curve is new at every reset: compiling its model would cost more than
@@ -350,6 +351,7 @@ def collect(
     history: int = 0,
     expert_wrapper: Callable[[Controller, gym.Env], Controller] | None = None,
     action_noise: float = 0.0,
+    design: bool = False,
 ) -> Demonstrations:
     """Roll out ``tasks`` in ``workers`` processes and return the expert-labelled samples.
 
@@ -370,6 +372,8 @@ def collect(
             this process for ``workers`` <= 1).
         history: D > 0: the envs observe the extended observation and the last D commands sent
             (:class:`omr_gym.history.CommandHistory`; ``observation`` is then ignored).
+        design: with ``history``, the observation also holds the plant's design constants
+            (``CommandHistory(..., design=True)``).
         expert_wrapper: a picklable ``(expert, env) -> labeller`` applied to the expert in each
             worker (the training harness's delay-compensated expert); None: the expert itself.
         action_noise: sigma in m/s of Gaussian noise on the expert's u_R when it drives
@@ -391,6 +395,7 @@ def collect(
             history,
             expert_wrapper,
             action_noise,
+            design,
         )
         for t in tasks
     ]

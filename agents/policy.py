@@ -15,13 +15,16 @@ delay d <= D the last d of them are in flight.  It was trained over several dela
 UserWarning: the policy then sees only the last D commands in flight, outside what it was
 trained for, as a robustness sweep asks); :meth:`PolicyAgent.wrap_env`
 adds the history to an ``"extended"`` env, and an env whose own ``"extended+history"``
-holds exactly D commands (delay D) is accepted as it is.
+holds exactly D commands (delay D) is accepted as it is.  A policy whose metadata records
+``design_context`` also observes the plant's three design constants after the commands
+(delay, motor time constant, battery sag range: :func:`omr_gym.history.design_values`);
+its env is always ``CommandHistory(env, D, design=True)``.
 
 Before the model is built, :meth:`PolicyAgent.load` reads the zip's SB3 ``data`` member and
 refuses, with one ``ValueError`` naming the mismatch, an algorithm it cannot run (see
 :data:`ALGORITHMS`), an observation space that is not a 1-D Box of 3 (``"errors"``), 10
 (``"extended"``) or 10 + D (``"extended+history"``, 1 <= D <= 20, D the metadata's
-``history_length`` when it records one) values, and an action space that is not
+``history_length`` when it records one; 13 + D with ``design_context``) values, and an action space that is not
 ``Box(0, u_max, (1,))``.  A plain
 SB3 zip (a ``CheckpointCallback`` checkpoint) has no ``omr_gym.json``; load it with
 ``PolicyAgent.load(path, observation=...)``.  The zip cannot record observation
@@ -61,7 +64,7 @@ from gymnasium import spaces
 from omr_gym import ENV_ID
 from omr_gym.backend import MATH
 from omr_gym.guard import guard_speed
-from omr_gym.history import CommandHistory
+from omr_gym.history import DESIGN_SIZE, CommandHistory
 from omr_gym.perturbation import MAX_DELAY_STEPS
 
 __all__ = [
@@ -193,7 +196,8 @@ def _stamp(model: Any, metadata: Mapping[str, Any], observation: str) -> dict[st
     if unit:  # recorded only off the default (physical) scale
         stamp["action_scale"] = "unit"
     if observation == HISTORY:
-        stamp["history_length"] = _observation_size(model.observation_space) - _EXTENDED_SIZE
+        design = _design_flag(metadata, observation)
+        stamp["history_length"] = _history_length(_observation_size(model.observation_space), design)
     for key, value in stamp.items():
         if key in metadata and metadata[key] != value:
             raise ValueError(f"save_policy records {key}={value!r} from the model; got {key}={metadata[key]!r}")
@@ -508,7 +512,9 @@ def _spaces_of_data(raw: Mapping[str, Any]) -> tuple[Any, Any]:
     return spaces["observation_space"], spaces["action_space"]
 
 
-_SIZES_TEXT = f"3 ('errors'), 10 ('extended') or 11 to {_EXTENDED_SIZE + MAX_DELAY_STEPS} ('extended+history')"
+#: The largest ``"extended+history"`` observation: D = MAX_DELAY_STEPS commands and the design constants.
+_HISTORY_MAX = _EXTENDED_SIZE + MAX_DELAY_STEPS + DESIGN_SIZE
+_SIZES_TEXT = f"3 ('errors'), 10 ('extended') or 11 to {_HISTORY_MAX} ('extended+history')"
 
 
 def _observation_size(space: Any) -> int:
@@ -516,7 +522,7 @@ def _observation_size(space: Any) -> int:
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
         raise ValueError(f"the policy's observation space is {space}, not a 1-D Box of {_SIZES_TEXT} values")
     size = int(space.shape[0])
-    if size not in OBSERVATION_SIZES.values() and not _EXTENDED_SIZE < size <= _EXTENDED_SIZE + MAX_DELAY_STEPS:
+    if size not in OBSERVATION_SIZES.values() and not _EXTENDED_SIZE < size <= _HISTORY_MAX:
         raise ValueError(
             f"the policy's observation space has {size} values, not {_SIZES_TEXT}: it was not trained on {ENV_ID}"
         )
@@ -526,12 +532,36 @@ def _observation_size(space: Any) -> int:
 def _fits(variant: str, size: int) -> bool:
     """Whether a policy observing ``size`` values takes the observation ``variant``."""
     if variant == HISTORY:
-        return _EXTENDED_SIZE < size <= _EXTENDED_SIZE + MAX_DELAY_STEPS
+        return _EXTENDED_SIZE < size <= _HISTORY_MAX
     return OBSERVATION_SIZES[variant] == size
 
 
 def _size_text(variant: str) -> str:
-    return f"10 + D (1 <= D <= {MAX_DELAY_STEPS})" if variant == HISTORY else str(OBSERVATION_SIZES[variant])
+    if variant == HISTORY:
+        return f"10 + D (1 <= D <= {MAX_DELAY_STEPS}), plus {DESIGN_SIZE} with the design constants"
+    return str(OBSERVATION_SIZES[variant])
+
+
+def _history_length(size: int, design: bool) -> int:
+    """D of an ``"extended+history"`` policy observing ``size`` values, or ValueError."""
+    length = size - _EXTENDED_SIZE - (DESIGN_SIZE if design else 0)
+    if not 1 <= length <= MAX_DELAY_STEPS:
+        extra = f" and the {DESIGN_SIZE} design constants" if design else ""
+        raise ValueError(
+            f"an 'extended+history' policy observes the 10 extended values, 1 to {MAX_DELAY_STEPS} commands{extra}; "
+            f"its observation space has {size} values"
+        )
+    return length
+
+
+def _design_flag(metadata: Mapping[str, Any] | None, variant: str) -> bool:
+    """The metadata's ``design_context`` (False if absent), or ValueError if it is not a boolean or not a history."""
+    flag = (metadata or {}).get("design_context", False)
+    if not isinstance(flag, bool):
+        raise ValueError(f"the metadata's design_context must be true or false, got {flag!r}")
+    if flag and variant != HISTORY:
+        raise ValueError(f"the metadata records design_context for an observation={variant!r} policy")
+    return flag
 
 
 _U_MAX_HINT = f"(u_max from the metadata, {DEFAULT_U_MAX} if it has none; pass u_max= for another env)"
@@ -584,15 +614,18 @@ def _resolve_observation(explicit: Any, metadata: Mapping[str, Any] | None, size
 
 def _check_history_metadata(metadata: Mapping[str, Any], variant: str, size: int) -> None:
     """The metadata's ``history_length`` (if any) is the one the policy's observation space has."""
+    design = _design_flag(metadata, variant)
     recorded = metadata.get("history_length")
     if recorded is None:
         return
     if variant != HISTORY:
         raise ValueError(f"the metadata records history_length={recorded!r} for an observation={variant!r} policy")
-    if not _is_number(recorded) or recorded != size - _EXTENDED_SIZE:
+    length = size - _EXTENDED_SIZE - (DESIGN_SIZE if design else 0)
+    if not _is_number(recorded) or recorded != length:
+        with_design = f" with the {DESIGN_SIZE} design constants" if design else ""
         raise ValueError(
             f"the metadata records history_length={recorded!r} but the policy's observation space has {size} values "
-            f"(history length {size - _EXTENDED_SIZE})"
+            f"(history length {length}{with_design})"
         )
 
 
@@ -647,6 +680,8 @@ class PolicyAgent:
             or ``"extended+history"``.
         history_length: D, the commands sent that an ``"extended+history"`` policy observes
             (0 for the other variants).
+        design_context: Whether it also observes the plant's design constants (the
+            metadata's ``design_context``).
         guard: Whether :meth:`act` applies the wheel-limit guard.
         metadata: The zip's ``omr_gym.json`` (empty for a plain SB3 zip or a live model).
         u_min: Lower bound of the action, m/s (0).
@@ -688,7 +723,8 @@ class PolicyAgent:
         _check_model_spaces(model, self.observation)
         self.action_scale = _check_action_space(model.action_space, self.u_max)
         self._n_obs = _observation_size(model.observation_space)
-        self.history_length = self._n_obs - _EXTENDED_SIZE if self.observation == HISTORY else 0
+        self.design_context = _design_flag(self.metadata, self.observation)
+        self.history_length = _history_length(self._n_obs, self.design_context) if self.observation == HISTORY else 0
         self.guard = _check_bool(guard, "guard")
         self.model = model
         self._squashed = algorithm.squashed
@@ -771,7 +807,7 @@ class PolicyAgent:
         """
         if self.observation != HISTORY:
             return env
-        return CommandHistory(env, self.history_length)
+        return CommandHistory(env, self.history_length, self.design_context)
 
     def make_env(self, **kwargs: Any) -> Any:
         """``gym.make(ENV_ID, observation=agent.env_observation, **kwargs)`` through :meth:`wrap_env`.
@@ -825,6 +861,11 @@ class PolicyAgent:
         inner = env
         while inner is not None:
             if isinstance(inner, CommandHistory):
+                if inner.design != self.design_context:
+                    raise ValueError(
+                        f"the env's CommandHistory has design={inner.design}; the policy takes "
+                        f"design={self.design_context}: build the env with agent.make_env(...)"
+                    )
                 if inner.length != self.history_length:
                     raise ValueError(
                         f"the env's CommandHistory holds {inner.length} commands; the policy takes "
@@ -835,11 +876,12 @@ class PolicyAgent:
         config = getattr(getattr(env, "unwrapped", env), "config", None)
         variant = getattr(getattr(config, "observation", None), "value", None)
         delay = getattr(getattr(config, "plant", None), "delay_steps", None)
-        if variant != HISTORY or delay != self.history_length:
+        if self.design_context or variant != HISTORY or delay != self.history_length:
             raise ValueError(
                 f"the policy observes the last {self.history_length} commands sent; the env gives "
                 f"observation={variant!r} with a delay of {delay} steps: build it with agent.make_env(...) "
-                f"(observation='extended' and omr_gym.history.CommandHistory(env, {self.history_length}))"
+                f"(observation='extended' and omr_gym.history.CommandHistory(env, {self.history_length}, "
+                f"design={self.design_context}))"
             )
 
     def reset(self) -> None:

@@ -57,6 +57,8 @@ class EvaluateAgainstMPC(_Periodic):
         reference: MPC15 on the paper scenario (:func:`harness.policy_eval.mpc_reference`),
             or None (no ratios).
         history: earlier evaluations of the run (continued on resume).
+        metadata: what :class:`agents.policy.PolicyAgent` needs beyond the variant
+            (``design_context``).
     """
 
     def __init__(
@@ -67,8 +69,10 @@ class EvaluateAgainstMPC(_Periodic):
         evaluations_file: Path,
         reference: dict[str, Any] | None,
         history: list[dict[str, Any]],
+        metadata: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(every)
+        self.metadata = dict(metadata or {})
         self.observation = observation
         self.guard = guard
         self.evaluations_file = evaluations_file
@@ -77,8 +81,8 @@ class EvaluateAgainstMPC(_Periodic):
 
     def evaluate(self) -> dict[str, Any]:
         """Evaluate the model now; returns the new history entry."""
-        result = paper_episode(PolicyAgent(self.model, self.observation, self.guard), self.observation)
-        raw = paper_episode(PolicyAgent(self.model, self.observation, False), self.observation)
+        result = paper_episode(PolicyAgent(self.model, self.observation, self.guard, self.metadata), self.observation)
+        raw = paper_episode(PolicyAgent(self.model, self.observation, False, self.metadata), self.observation)
         entry = {
             "timesteps": int(self.num_timesteps),
             **result,

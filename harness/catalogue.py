@@ -193,11 +193,12 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
         steps: the episode's length in control steps.
         observation: the observation variant the agent expects; ``"extended+history"`` (a
             policy's zip records its history length D): the extended observation behind
-            :class:`omr_gym.history.CommandHistory` (the last D commands sent), whatever
-            the env's delay up to D.
+            :class:`omr_gym.history.CommandHistory` (the last D commands sent, and the
+            plant's design constants if the zip records ``design_context``), whatever the
+            env's delay up to D.
         **env_kwargs: more env arguments (``perturbation``, ``perturbation_scale``, ...).
     """
-    history = _history_length(spec) if observation == "extended+history" else 0
+    history, design = _history_of(spec) if observation == "extended+history" else (0, False)
     env = gym.make(
         ENV_ID,
         path=path,
@@ -210,17 +211,18 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
     if history:
         from omr_gym.history import CommandHistory
 
-        env = CommandHistory(env, history)
+        env = CommandHistory(env, history, design)
     return env
 
 
-def _history_length(spec: AgentSpec) -> int:
-    """D of an ``"extended+history"`` policy's zip (its metadata's ``history_length``)."""
+def _history_of(spec: AgentSpec) -> tuple[int, bool]:
+    """D and the design flag of an ``"extended+history"`` policy's zip (``history_length``, ``design_context``)."""
     from agents.policy import read_metadata  # SB3 and torch: imported only when a policy runs
 
     if spec.model is None:
         raise ValueError(f"{spec.name} has no model file, so its history length is not known")
-    return int(read_metadata(spec.model)["history_length"])
+    metadata = read_metadata(spec.model)
+    return int(metadata["history_length"]), bool(metadata.get("design_context", False))
 
 
 def make_agent(spec: AgentSpec, env: gym.Env) -> Controller:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepReturn, VecEnvWrapper
 
-from omr_gym.history import append_history, history_space
+from omr_gym.history import DESIGN_SIZE, append_history, history_space
 from omr_gym.sb3 import vec_indices
 
 __all__ = ["ConcatVecEnv", "VecCommandHistory"]
@@ -129,19 +129,27 @@ class VecCommandHistory(VecEnvWrapper):
         venv: the SB3 ``VecEnv`` of ``observation="extended"`` sub-envs (physical actions).
         length: D.
         u_max: the action bound, m/s.
+        design: None, or the sub-envs' design constants, shape (N, 3)
+            (:func:`omr_gym.history.design_values` of each sub-env's configuration), appended
+            after the commands as :class:`~omr_gym.history.CommandHistory` does with ``design=True``.
     """
 
-    def __init__(self, venv: VecEnv, length: int, u_max: float) -> None:
-        space = history_space(venv.observation_space, length, u_max)  # type: ignore[arg-type]
+    def __init__(self, venv: VecEnv, length: int, u_max: float, design: np.ndarray | None = None) -> None:
+        space = history_space(venv.observation_space, length, u_max, design is not None)  # type: ignore[arg-type]
         super().__init__(venv, observation_space=space)
         self.length, self.u_max = int(length), float(u_max)
         self._sent = np.zeros((venv.num_envs, self.length))
+        self._design = None if design is None else np.asarray(design, np.float32)
+        if self._design is not None and self._design.shape != (venv.num_envs, DESIGN_SIZE):
+            raise ValueError(
+                f"VecCommandHistory's design must have shape ({venv.num_envs}, {DESIGN_SIZE}), got {self._design.shape}"
+            )
 
     def reset(self) -> np.ndarray:
         """Reset the env; nothing sent yet."""
         obs = np.asarray(self.venv.reset())
         self._sent = np.zeros((self.num_envs, self.length))
-        return append_history(obs, self._sent)
+        return append_history(obs, self._sent, self._design)
 
     def step_async(self, actions: np.ndarray) -> None:
         """Record the commands and pass the actions on."""
@@ -153,6 +161,7 @@ class VecCommandHistory(VecEnvWrapper):
         """Step the env and append the histories."""
         obs, rewards, dones, infos = self.venv.step_wait()
         for i in map(int, np.flatnonzero(dones)):
-            infos[i]["terminal_observation"] = append_history(infos[i]["terminal_observation"], self._sent[i])
+            design = None if self._design is None else self._design[i]
+            infos[i]["terminal_observation"] = append_history(infos[i]["terminal_observation"], self._sent[i], design)
         self._sent[dones] = 0.0
-        return append_history(np.asarray(obs), self._sent), rewards, dones, infos
+        return append_history(np.asarray(obs), self._sent, self._design), rewards, dones, infos

@@ -62,6 +62,7 @@ from harness.train_options import Activation, OptionsError, TrainOptions, path_c
 from harness.validation import validation_cost
 from omr_gym import ENV_ID
 from omr_gym.config import Observation
+from omr_gym.history import design_values
 from omr_gym.sb3 import SB3VecEnv, SB3WheelLimitGuard
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
@@ -145,7 +146,9 @@ def make_vec_env(options: TrainOptions) -> VecEnv:
     env: VecEnv = ConcatVecEnv(parts, seed_base=PPO_SEED)
     env.seed(options.seed)
     if history:
-        env = VecCommandHistory(env, history, parts[0].get_attr("config")[0].u_max)
+        configs = env.get_attr("config")
+        design = np.stack([design_values(c) for c in configs]) if options.design_context else None
+        env = VecCommandHistory(env, history, configs[0].u_max, design)
     return env
 
 
@@ -175,13 +178,20 @@ def make_ppo(options: TrainOptions, env: VecEnv, run_dir: Path) -> PPO:
     )
 
 
+def policy_metadata(options: TrainOptions) -> dict[str, Any]:
+    """What the saved models record of the observation beyond its variant (the design constants)."""
+    return {"design_context": True} if options.design_context else {}
+
+
 def policy_agent(model: BaseAlgorithm, options: TrainOptions, guard: bool | None = None) -> PolicyAgent:
     """The model as an agent (with the options' guard unless ``guard`` is given)."""
-    return PolicyAgent(model, options.observation.value, options.guard if guard is None else guard)
+    guard = options.guard if guard is None else guard
+    return PolicyAgent(model, options.observation.value, guard, policy_metadata(options))
 
 
 def save_stage(model: BaseAlgorithm, path: Path, options: TrainOptions, stage: str, **metadata: Any) -> Path:
     """:func:`agents.policy.save_policy` with the run's observation, guard, step count and options."""
+    metadata = {**policy_metadata(options), **metadata}
     if options.randomised:
         metadata = {"perturbation": perturbation_record(options), **metadata}
     return save_policy(
@@ -272,6 +282,7 @@ def _collect(options: TrainOptions, jobs: list[Task], learner: PPO | None = None
         history=history_of(options),
         expert_wrapper=delay_compensated if options.expert_lookahead else None,
         action_noise=options.demo_noise if learner is None else 0.0,
+        design=options.design_context,
     )
 
 
@@ -309,6 +320,7 @@ def train_ppo(
             run_dir / "evaluations.json",
             reference,
             history,
+            policy_metadata(options),
         ),
         PeriodicCheckpoint(
             options.checkpoint_freq, run_dir / "checkpoints", lambda m, path: save_stage(m, path, options, "checkpoint")

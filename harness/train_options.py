@@ -287,6 +287,15 @@ class TrainOptions:
             _boolean,
         ),
     )
+    design_context: bool = field(
+        default=False,
+        metadata=_doc(
+            "with extended+history: the policy also observes the plant's design constants (delay, motor time "
+            "constant, battery sag range: omr_gym.history.design_values), what the robust MPC plans with, so one "
+            "policy can tell the nominal robot from a perturbed one",
+            _boolean,
+        ),
+    )
     demo_noise: float = field(
         default=0.0,
         metadata=_doc(
@@ -433,6 +442,12 @@ class TrainOptions:
         if self.ppo_guard and self.observation is Observation.EXTENDED_HISTORY:
             raise OptionsError(
                 "ppo_guard", "ppo_guard: the guard inside PPO's env would change the commands the history records"
+            )
+        if self.design_context and self.observation is not Observation.EXTENDED_HISTORY:
+            raise OptionsError(
+                "design_context",
+                f"design_context: the design constants follow the command history; pass --observation "
+                f"extended+history (got {self.observation.value})",
             )
         rollout = self.n_steps * self.num_envs
         if self.batch_size > rollout:

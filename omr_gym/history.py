@@ -12,6 +12,13 @@ from ``info["action"]``, the u_R the env took (clipped to the action space), whi
 it queues.
 
 :func:`append_history` is the same for a batch (the training harness's vector wrapper).
+
+``design=True`` appends, after the commands, the :data:`DESIGN_SIZE` design constants of the
+plant (:func:`design_values`): the delay d in steps, the motor time constant tau in sampling
+periods and the battery's sag range.  They are what the robot's designers know before any
+episode (the numbers the robust MPC plans with, nothing drawn per episode), so a policy
+trained over several perturbation scales can tell the nominal robot (all three 0) from a
+perturbed one instead of keeping one margin for all of them.
 """
 
 from __future__ import annotations
@@ -23,11 +30,24 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from omr_gym.config import Observation
+from omr_gym.config import EnvConfig, Observation
 from omr_gym.perturbation import MAX_DELAY_STEPS
 from omr_gym.validation import positive_int
 
-__all__ = ["CommandHistory", "append_history", "check_history_length", "history_space"]
+__all__ = [
+    "DESIGN_SIZE",
+    "TAU_BOUND",
+    "CommandHistory",
+    "append_history",
+    "check_history_length",
+    "design_values",
+    "history_space",
+]
+
+#: Design constants a ``design=True`` history appends: d (steps), tau / Delta, battery sag.
+DESIGN_SIZE = 3
+#: Bound on tau / Delta in the observation space (1 s at the paper's 0.05 s).
+TAU_BOUND = 20.0
 
 
 def check_history_length(length: Any, delay: int) -> int:
@@ -50,16 +70,41 @@ def check_history_length(length: Any, delay: int) -> int:
     return d
 
 
-def history_space(base: spaces.Box, length: int, u_max: float) -> spaces.Box:
-    """``base`` (the extended observation's Box) followed by ``length`` commands in [0, u_max]."""
-    low = np.concatenate([base.low, np.zeros(length, np.float32)]).astype(np.float32)
-    high = np.concatenate([base.high, np.full(length, u_max, np.float32)]).astype(np.float32)
-    return spaces.Box(low, high, dtype=np.float32)
+def design_values(config: EnvConfig) -> np.ndarray:
+    """The plant's design constants (d, tau / Delta, battery sag) of an env's configuration, float32.
+
+    Args:
+        config: the env's :class:`~omr_gym.config.EnvConfig` (its ``plant`` and ``dt``).
+
+    Raises:
+        ValueError: tau / Delta above :data:`TAU_BOUND`.
+    """
+    plant = config.plant
+    tau = plant.motor_time_constant / config.dt
+    if tau > TAU_BOUND:
+        raise ValueError(
+            f"the design observation bounds the motor time constant by {TAU_BOUND:g} sampling periods; "
+            f"got {plant.motor_time_constant:g} s at Delta = {config.dt:g} s"
+        )
+    return np.array([plant.delay_steps, tau, plant.battery_sag], np.float32)
 
 
-def append_history(obs: Any, history: np.ndarray) -> np.ndarray:
-    """The observations (n,) or (N, n) followed by the commands (D,) or (N, D), as float32."""
-    return np.concatenate([np.asarray(obs, np.float32), np.asarray(history, np.float32)], axis=-1)
+def history_space(base: spaces.Box, length: int, u_max: float, design: bool = False) -> spaces.Box:
+    """``base`` (the extended observation's Box), ``length`` commands in [0, u_max], the design constants."""
+    low = [base.low, np.zeros(length, np.float32)]
+    high = [base.high, np.full(length, u_max, np.float32)]
+    if design:
+        low.append(np.zeros(DESIGN_SIZE, np.float32))
+        high.append(np.array([MAX_DELAY_STEPS, TAU_BOUND, 1.0], np.float32))
+    return spaces.Box(np.concatenate(low).astype(np.float32), np.concatenate(high).astype(np.float32))
+
+
+def append_history(obs: Any, history: np.ndarray, design: np.ndarray | None = None) -> np.ndarray:
+    """The observations (n,) or (N, n), the commands (D,) or (N, D) and the design constants (3,) or (N, 3)."""
+    parts = [np.asarray(obs, np.float32), np.asarray(history, np.float32)]
+    if design is not None:
+        parts.append(np.asarray(design, np.float32))
+    return np.concatenate(parts, axis=-1)
 
 
 class CommandHistory(gym.Wrapper):
@@ -67,13 +112,14 @@ class CommandHistory(gym.Wrapper):
 
     Args:
         env: an ``OMRPathFollow-v0`` env with ``observation="extended"``.
-        length: D, at least the env's delay (and at least 1).
+        length: D (at least 1); shorter than the env's delay warns.
+        design: also append the plant's design constants (:func:`design_values`).
 
     Raises:
-        ValueError: another observation variant, or D below the env's delay.
+        ValueError: another observation variant, a bad D or a non-boolean ``design``.
     """
 
-    def __init__(self, env: gym.Env, length: int) -> None:
+    def __init__(self, env: gym.Env, length: int, design: bool = False) -> None:
         super().__init__(env)
         cfg = env.unwrapped.config  # type: ignore[attr-defined]
         if cfg.observation is not Observation.EXTENDED:
@@ -82,8 +128,12 @@ class CommandHistory(gym.Wrapper):
                 f"{cfg.observation.value!r}: build it with observation='extended'"
             )
         self.length = check_history_length(length, cfg.plant.delay_steps)
+        if not isinstance(design, bool | np.bool_):
+            raise ValueError(f"CommandHistory's design must be True or False, got {design!r}")
+        self.design = bool(design)
+        self._design = design_values(cfg) if self.design else None
         self.u_max = float(cfg.u_max)
-        self.observation_space = history_space(env.observation_space, self.length, self.u_max)  # type: ignore[arg-type]
+        self.observation_space = history_space(env.observation_space, self.length, self.u_max, self.design)  # type: ignore[arg-type]
         self._sent = np.zeros(self.length)
 
     @property
@@ -95,10 +145,10 @@ class CommandHistory(gym.Wrapper):
         """Reset the env; nothing has been sent (zeros: the robot at rest)."""
         obs, info = self.env.reset(**kwargs)
         self._sent = np.zeros(self.length)
-        return append_history(obs, self._sent), info
+        return append_history(obs, self._sent, self._design), info
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         """Step the env and append the u_R it took (``info["action"]``) to the commands sent."""
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._sent = np.append(self._sent[1:], min(max(float(info["action"]), 0.0), self.u_max))
-        return append_history(obs, self._sent), reward, terminated, truncated, info
+        return append_history(obs, self._sent, self._design), reward, terminated, truncated, info

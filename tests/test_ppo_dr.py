@@ -62,6 +62,95 @@ def test_the_history_refuses_a_delay_it_cannot_see_and_another_observation():
         CommandHistory(gym.make(ENV_ID, observation="errors"), 1)
 
 
+@pytest.mark.parametrize(
+    ("preset", "scale", "expected"),
+    [("nominal", 1.0, [0.0, 0.0, 0.0]), ("realistic", 1.0, [1.0, 1.0, 0.12]), ("harsh", 0.5, [1.0, 1.0, 0.105])],
+)
+def test_the_design_constants_follow_the_commands_and_are_the_plant_s_design_not_its_draw(preset, scale, expected):
+    actions = np.random.default_rng(2).uniform(0.0, 0.4, 12)
+    env = CommandHistory(
+        gym.make(ENV_ID, observation="extended", perturbation=preset, perturbation_scale=scale), 2, design=True
+    )
+    assert env.observation_space.shape == (15,)
+    plain = _drive(_history_env(2, perturbation=preset, perturbation_scale=scale), 5, actions)
+    for seed in (5, 6):  # another episode draws another battery and traction: the constants stay
+        obs = _drive(env, seed, actions)
+        assert all(env.observation_space.contains(o) for o in obs)
+        np.testing.assert_allclose(obs[:, 12:], np.tile(expected, (len(obs), 1)), rtol=1e-6)
+    np.testing.assert_array_equal(_drive(env, 5, actions)[:, :12], plain)
+    with pytest.raises(ValueError, match="design must be True or False"):
+        CommandHistory(gym.make(ENV_ID, observation="extended"), 1, design=1)
+
+
+def test_the_batched_history_with_design_constants_equals_single_envs_per_scale():
+    options = TrainOptions(
+        perturbation="realistic",
+        perturbation_scales=(0, 1),
+        observation="extended+history",
+        design_context=True,
+        num_envs=4,
+        paths="eight",
+    )
+    env = make_vec_env(options)
+    obs = env.reset()
+    assert obs.shape == (4, 14)
+    actions = np.random.default_rng(3).uniform(0.0, 0.4, 6).astype(np.float32)
+    for u in actions:
+        obs, _, _, _ = env.step(np.full((4, 1), u, np.float32))
+    for position, scale in enumerate((0, 0, 1, 1)):  # grouped by scale, seeded by position
+        single = CommandHistory(
+            gym.make(ENV_ID, observation="extended", path="eight", perturbation="realistic", perturbation_scale=scale),
+            1,
+            design=True,
+        )
+        expected = _drive(single, PPO_SEED + 1000 * options.seed + position, actions)[-1]
+        np.testing.assert_allclose(obs[position], expected, atol=1e-6)
+    np.testing.assert_allclose(obs[:2, 11:], 0.0)  # the nominal robot: all design constants 0
+    np.testing.assert_allclose(obs[2:, 11:], [[1.0, 1.0, 0.12]] * 2, rtol=1e-6)
+    with pytest.raises(OptionsError, match="design_context: the design constants follow the command history"):
+        TrainOptions(design_context=True)
+
+
+@pytest.fixture(scope="module")
+def design_zip(tmp_path_factory):
+    """A tiny PPO on the 1-command history with the design constants."""
+    from stable_baselines3 import PPO
+
+    env = CommandHistory(gym.make(ENV_ID, observation="extended", perturbation="realistic"), 1, design=True)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
+    path = tmp_path_factory.mktemp("design") / "design.zip"
+    return save_policy(model, path, "extended+history", guard=False, design_context=True)
+
+
+def test_a_design_context_policy_round_trips_and_refuses_an_env_without_the_constants(design_zip, tmp_path):
+    meta = read_metadata(design_zip)
+    assert meta["history_length"] == 1 and meta["design_context"] is True
+    agent = PolicyAgent.load(design_zip)
+    assert (agent.history_length, agent.design_context) == (1, True)
+    env = agent.make_env(perturbation="realistic")
+    assert isinstance(env, CommandHistory) and env.design
+    agent.check_env(env)
+    obs, info = env.reset(seed=0)
+    expected = float(np.clip(agent.model.predict(obs, deterministic=True)[0][0], 0.0, 0.4))
+    assert agent.act(obs, info) == pytest.approx(expected, abs=1e-5)
+    with pytest.raises(ValueError, match="gives 11"):
+        agent.check_env(_history_env(1, perturbation="realistic"))
+    with pytest.raises(ValueError, match="CommandHistory has design=False; the policy takes design=True"):
+        agent.check_env(_history_env(4, perturbation="realistic"))  # 10 + 4 values, but commands only
+    (tmp_path / "ppo_dr_omr.zip").write_bytes(design_zip.read_bytes())
+    built = make_env(agent_spec("PPO-DR", None, tmp_path), "eight", 20, observation="extended+history")
+    assert isinstance(built, CommandHistory) and built.design and built.length == 1
+    for bad, match in (
+        ({"design_context": "yes"}, "design_context must be true or false"),
+        ({"design_context": False}, r"history_length=1 but the policy's observation space has 14 values"),
+    ):
+        copy = tmp_path / "bad.zip"
+        copy.write_bytes(design_zip.read_bytes())
+        write_metadata(copy, {**meta, **bad})
+        with pytest.raises(ValueError, match=match):
+            PolicyAgent.load(copy)
+
+
 @pytest.fixture(scope="module")
 def history_zip(tmp_path_factory):
     """A tiny PPO on the 2-command history, saved with its perturbation."""
@@ -161,8 +250,10 @@ def test_the_randomised_training_env_spreads_the_scales_and_never_uses_evaluatio
 
 
 @pytest.mark.slow
-def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path):
-    args = [
+@pytest.mark.parametrize("design", [False, True])
+def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path, design):
+    args = ["--design-context"] if design else []
+    args += [
         "--observation", "extended+history", "--perturbation", "realistic", "--perturbation-scales", "0,1,1.5",
         "--expert", "feasible", "--bc-episodes", "3", "--bc-steps", "30", "--bc-epochs", "1", "--dagger-rounds", "1",
         "--dagger-episodes", "2", "--workers", "1", "--total-timesteps", "256", "--num-envs", "4", "--n-steps", "64",
@@ -175,7 +266,7 @@ def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path):
     assert json.loads((run / "args.json").read_text())["perturbation_scales"] == [0.0, 1.0, 1.5]
     for name in ("bc_omr.zip", "ppo_omr.zip"):
         agent = PolicyAgent.load(run / name)
-        assert (agent.observation, agent.history_length) == ("extended+history", 2)
+        assert (agent.observation, agent.history_length, agent.design_context) == ("extended+history", 2, design)
         assert agent.perturbation == {"preset": "realistic", "scales": [0.0, 1.0, 1.5], "delays": [0, 1, 2]}
     assert PolicyAgent.load(run / "ppo_omr.zip").metadata["timesteps"] == 256
 
