@@ -10,7 +10,9 @@ errors); a violation is a step with ``info["truth"]["saturated"]`` (a commanded 
 the TRUE wheel limit).  The policy's env is ``agent.make_env(...)`` (its observation and
 history); MPC15 (``agents.mpc``, horizon 15) runs on the nominal model.  Per path: the mean
 costs, the paired difference policy - MPC15 with its 95 % t interval over the seeds, the
-ratio, and the violations (mean steps per episode).  ``--paper`` adds the paper scenario.
+ratio, and the violations (mean steps per episode).  ``--paper`` adds the paper scenario
+(``reset(seed=0, options={"scenario": "paper"})``: the paper's start, the plant drawn from
+seed 0, as ``evaluate.py`` without ``--seeds``).
 """
 
 from __future__ import annotations
@@ -49,9 +51,13 @@ class _Violations(gym.Wrapper):
         return out
 
 
-def _episode(job: tuple[str, str, str, float, int | None]) -> dict[str, Any]:
-    """One episode of ``who`` (``"mpc15"`` or a model zip) on ``path``; seed None: the paper scenario."""
-    who, path, perturbation, scale, seed = job
+def _episode(job: tuple[str, str, str, float, int, bool]) -> dict[str, Any]:
+    """One episode of ``who`` (``"mpc15"`` or a model zip) on ``path`` from ``reset(seed)``.
+
+    ``paper``: from the paper's start instead of a random one (the plant is still drawn from
+    ``seed``, so that the policy and MPC15 meet the same robot).
+    """
+    who, path, perturbation, scale, seed, paper = job
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     kwargs = {"path": path, "perturbation": perturbation, "perturbation_scale": scale, "max_episode_steps": STEPS}
     if who == "mpc15":
@@ -66,7 +72,7 @@ def _episode(job: tuple[str, str, str, float, int | None]) -> dict[str, Any]:
         env = agent.make_env(**kwargs)
         agent.check_env(env)
     counted = _Violations(env)
-    options = {"scenario": "paper"} if seed is None else None
+    options = {"scenario": "paper"} if paper else None
     episode = rollout(counted, agent, seed=seed, options=options)
     return {"cost": episode.cost, "violations": counted.count, "steps": episode.steps, "terminated": episode.terminated}
 
@@ -100,18 +106,18 @@ def main() -> None:
     cache: dict[str, Any] = {}
     if args.mpc_cache and Path(args.mpc_cache).is_file():
         cache = json.loads(Path(args.mpc_cache).read_text())
-    rows: list[tuple[str, list[int | None]]] = [(p, list(range(args.seeds))) for p in paths]
+    rows: list[tuple[str, list[int]]] = [(p, list(range(args.seeds))) for p in paths]
     if args.paper:
-        rows.append(("paper", [None]))
+        rows.append(("paper", [0]))  # the paper's start, the plant drawn from seed 0
     jobs, keys = [], []
     for label, seeds in rows:
         path = "eight" if label == "paper" else label
         for seed in seeds:
             key = f"{args.perturbation}:{args.scale:g}:{label}:{seed}"
             if key not in cache:
-                jobs.append(("mpc15", path, args.perturbation, args.scale, seed))
+                jobs.append(("mpc15", path, args.perturbation, args.scale, seed, label == "paper"))
                 keys.append(("mpc15", key))
-            jobs.append((args.model, path, args.perturbation, args.scale, seed))
+            jobs.append((args.model, path, args.perturbation, args.scale, seed, label == "paper"))
             keys.append(("policy", key))
     with mp.get_context("spawn").Pool(args.workers) as pool:
         results = pool.map(_episode, jobs, chunksize=4)
