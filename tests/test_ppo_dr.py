@@ -274,6 +274,7 @@ def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path, design):
 def test_the_shipped_model_loads_and_acts_in_a_perturbed_env():
     agent = PolicyAgent.load(SHIPPED)
     assert agent.observation == "extended+history" and agent.perturbation["preset"] == "realistic"
+    assert (agent.history_length, agent.design_context) == (1, True)
     env = agent.make_env(perturbation="realistic", max_episode_steps=200)
     agent.check_env(env)
     obs, info = env.reset(seed=0)
