@@ -93,7 +93,7 @@ def _restamp(path: Path, tmp_path: Path, **changes) -> Path:
         ("a2c", r"unsupported algorithm A2C: PolicyAgent supports PPO, SAC, TD3"),
         ("pendulum", r"action space is \[-2, 2\], not u_R in \[0, 0\.4\] m/s"),
         ("plain_pendulum", r"action space is \[-2, 2\], not u_R in \[0, 0\.4\] m/s"),
-        ("cartpole", r"observation space has 4 values, not 3 \('errors'\), 10 \('extended'\) or 11 to 30"),
+        ("cartpole", r"observation space has 4 values, not 3 \('errors'\), 10 \('extended'\) or 11 to 33"),
     ],
 )
 def test_load_refuses_a_zip_of_another_algorithm_or_env(saved, name, match):
