@@ -299,47 +299,40 @@ def test_random_path_rebuilds_the_model_per_path():
     assert paths[0] is not paths[1]
 
 
+def _fresh_agent_commands(seed: int, horizon: int = 6, steps: int = 20) -> tuple[MPCAgent, list[float]]:
+    """A new agent (as a grid builds one per episode) and its first commands from reset(seed)."""
+    env = gym.make("OMRPathFollow-v0", saturation="clip")
+    agent = MPCAgent.from_env(env, horizon=horizon)
+    obs, info = env.reset(seed=seed)
+    agent.reset()
+    commands = []
+    for _ in range(steps):
+        u = agent.act(obs, info)
+        commands.append(u)
+        obs, *_, info = env.step(np.array([u], np.float32))
+    return agent, commands
+
+
 @pytest.mark.slow
 def test_agents_of_one_process_share_a_compiled_model_and_keep_their_own_state():
     """The second agent with the same model reuses the compiled function; a different model does not."""
     import agents.mpc as mpc
 
     mpc._COMPILED.clear()
-    actions = []
-    for seed in (0, 1):  # two agents, built one after the other, as a grid does per episode
-        env = gym.make("OMRPathFollow-v0", saturation="clip")
-        agent = MPCAgent.from_env(env, horizon=6)
-        obs, info = env.reset(seed=seed)
-        agent.reset()
-        run = []
-        for _ in range(20):
-            u = agent.act(obs, info)
-            run.append(u)
-            obs, *_, info = env.step(np.array([u], np.float32))
-        actions.append(run)
+    runs = []
+    for seed in (0, 1):  # two agents, built one after the other
+        agent, commands = _fresh_agent_commands(seed)
+        runs.append(commands)
         assert agent.model.jit
     assert len(mpc._COMPILED) == 1
     shared = next(iter(mpc._COMPILED.values()))
     assert agent.model._model is shared
-    # the same episodes with agents built afresh (cache emptied) give the same commands
-    for seed, run in zip((0, 1), actions, strict=True):
+    for seed, commands in zip((0, 1), runs, strict=True):  # compiled afresh: the same commands
         mpc._COMPILED.clear()
-        env = gym.make("OMRPathFollow-v0", saturation="clip")
-        agent = MPCAgent.from_env(env, horizon=6)
-        obs, info = env.reset(seed=seed)
-        agent.reset()
-        again = []
-        for _ in range(20):
-            u = agent.act(obs, info)
-            again.append(u)
-            obs, *_, info = env.step(np.array([u], np.float32))
-        assert again == run
-    other = MPCAgent.from_env(gym.make("OMRPathFollow-v0", saturation="clip"), horizon=7)
-    other.reset()
-    env = other._env
-    obs, info = env.reset(seed=0)
-    other.act(obs, info)
-    assert len(mpc._COMPILED) == 2 and other.model._model is not shared
+        assert _fresh_agent_commands(seed)[1] == commands
+    six = next(iter(mpc._COMPILED.values()))
+    other, _ = _fresh_agent_commands(0, horizon=7, steps=1)  # another model: compiled anew
+    assert len(mpc._COMPILED) == 2 and other.model._model is not six
 
 
 @pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
