@@ -113,7 +113,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="processes for parallel rollouts (1 = in this process). Default: 1",
     )
     parser.add_argument(
-        "--models", metavar="DIR", default="models", help="folder holding ppo_omr.zip and bc_omr.zip. Default: models"
+        "--models",
+        metavar="DIR",
+        default="models",
+        help="folder holding ppo_omr.zip, bc_omr.zip and ppo_dr_omr.zip (PPO, BC, PPO-DR). Default: models",
     )
     parser.add_argument(
         "--perturbation",

@@ -699,11 +699,12 @@ def _compile(fn: ca.Function, inputs, outputs, flags) -> tuple[ca.Function, bool
     prediction model all enter the key) and the flags, and the next agent with the same
     model reuses it (an evaluation grid builds one agent per episode).  Each agent binds
     its own buffers (:func:`_bind`), so agents sharing a compiled function do not share
-    state.  The oldest entry goes when :data:`COMPILED_CACHE_SIZE` are kept.
+    state.  The least recently used entry goes when :data:`COMPILED_CACHE_SIZE` are kept.
     """
     key = (fn.serialize(), tuple(flags))
-    cached = _COMPILED.get(key)
+    cached = _COMPILED.pop(key, None)
     if cached is not None:
+        _COMPILED[key] = cached  # now the most recently used
         return cached, True
     compiled, ok = _jit(fn, inputs, outputs, flags)
     if ok:

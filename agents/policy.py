@@ -5,7 +5,7 @@ The zip is an ordinary SB3 PPO save (``PPO.load`` reads it) with one extra membe
 ``"extended"`` or ``"extended+history"``, with its history length), whether it acts through
 the wheel-limit guard, the algorithm, u_max, the perturbation it was trained under and the
 training arguments (:func:`save_policy` writes it).  Callers build the env with
-``agent.make_env(...)`` (or ``observation=agent.observation`` and ``agent.wrap_env``;
+``agent.make_env(...)`` (or ``observation=agent.env_observation`` and ``agent.wrap_env``;
 ``agent.check_env(env)`` says when they did not).
 
 A ``"extended+history"`` policy with history length D observes the extended observation
@@ -66,6 +66,7 @@ from omr_gym.backend import MATH
 from omr_gym.guard import guard_speed
 from omr_gym.history import DESIGN_SIZE, CommandHistory
 from omr_gym.perturbation import MAX_DELAY_STEPS
+from omr_gym.rollout import check_action_space
 
 __all__ = [
     "ALGORITHMS",
@@ -76,6 +77,7 @@ __all__ = [
     "Algorithm",
     "PolicyAgent",
     "forward",
+    "history_spec",
     "numpy_mlp",
     "read_metadata",
     "save_policy",
@@ -622,10 +624,15 @@ def _check_history_metadata(metadata: Mapping[str, Any], variant: str, size: int
         raise ValueError(f"the metadata records history_length={recorded!r} for an observation={variant!r} policy")
     length = size - _EXTENDED_SIZE - (DESIGN_SIZE if design else 0)
     if not _is_number(recorded) or recorded != length:
-        with_design = f" with the {DESIGN_SIZE} design constants" if design else ""
+        other = size - _EXTENDED_SIZE - (0 if design else DESIGN_SIZE)
+        hint = (
+            f" with the {DESIGN_SIZE} design constants; without them it would be {other}"
+            if design
+            else f" without design constants; with them (design_context) it would be {other}"
+        )
         raise ValueError(
             f"the metadata records history_length={recorded!r} but the policy's observation space has {size} values "
-            f"(history length {length}{with_design})"
+            f"(history length {length}{hint})"
         )
 
 
@@ -646,7 +653,7 @@ def _guard_limit(info: Any) -> float:
 
 
 def _inspect(
-    zip_path: Path, observation: Any, guard: Any, u_max: Any
+    zip_path: Path, observation: Any, guard: Any, u_max: Any, design_context: Any = None
 ) -> tuple[Algorithm, str, bool, dict[str, Any] | None, float]:
     """Check a zip before its model is built: (algorithm, observation, guard, metadata, u_max)."""
     raw, metadata = _read_zip(zip_path)
@@ -659,6 +666,21 @@ def _inspect(
     size = _observation_size(obs_space)
     _check_action_space(act_space, limit)
     variant = _resolve_observation(observation, metadata, size)
+    recorded_keys = metadata or {}
+    if design_context is not None:
+        _check_bool(design_context, "design_context")
+        metadata = {**recorded_keys, "design_context": design_context}
+    elif (
+        variant == HISTORY
+        and "design_context" not in recorded_keys
+        and "history_length" not in recorded_keys
+        and size - _EXTENDED_SIZE - DESIGN_SIZE >= 1
+    ):
+        raise ValueError(
+            f"its {size} observation values fit 'extended+history' with {size - _EXTENDED_SIZE} commands, or with "
+            f"{size - _EXTENDED_SIZE - DESIGN_SIZE} commands and the {DESIGN_SIZE} design constants, and the zip "
+            "records neither history_length nor design_context: pass design_context=False or design_context=True"
+        )
     if metadata is not None:
         _check_history_metadata(metadata, variant, size)
     recorded_guard = (metadata or {}).get("guard", False)
@@ -666,6 +688,41 @@ def _inspect(
         recorded_guard if guard is None else guard, "guard" if guard is not None else "the metadata's guard"
     )
     return algorithm, variant, use_guard, metadata, limit
+
+
+def history_spec(zip_path: str | Path) -> tuple[int, bool]:
+    """D and the design flag of a zip's policy, read as :meth:`PolicyAgent.load` reads them.
+
+    Nothing is built (no torch model): a harness can make the env before loading the agent.
+
+    Returns:
+        ``(history_length, design_context)``; ``(0, False)`` for the other variants.
+
+    Raises:
+        ValueError: what :meth:`PolicyAgent.load` would refuse, naming the zip.
+    """
+    path = Path(zip_path)
+    try:
+        _, variant, _, metadata, _ = _inspect(path, None, None, None)
+        size = _observation_size(_spaces_of_data(_read_zip(path)[0])[0])
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from e
+    if variant != HISTORY:
+        return 0, False
+    design = _design_flag(metadata, variant)
+    return _history_length(size, design), design
+
+
+def _first_sub_env(env: Any) -> Any:
+    """The first sub-env of a Gymnasium or SB3 vector env (through their wrappers), or None."""
+    seen = 0
+    while env is not None and seen < 64:
+        envs = getattr(env, "envs", None)
+        if isinstance(envs, list | tuple) and envs:
+            return envs[0]
+        env = getattr(env, "venv", None) or getattr(env, "env", None)
+        seen += 1
+    return None
 
 
 # --------------------------------------------------------------------------- the agent
@@ -756,6 +813,7 @@ class PolicyAgent:
         observation: str | None = None,
         u_max: float | None = None,
         env: Any = None,
+        design_context: bool | None = None,
     ) -> PolicyAgent:
         """Load an SB3 zip saved by :func:`save_policy`, or a plain SB3 save with ``observation=``.
 
@@ -768,6 +826,9 @@ class PolicyAgent:
                 metadata's (required for a plain zip, whose variant is not recorded).
             u_max: The env's u_max in m/s; None takes the metadata's, else :data:`DEFAULT_U_MAX`.
             env: If given, :meth:`check_env` checks the policy against it.
+            design_context: Whether an ``"extended+history"`` policy also observes the design
+                constants; None takes the metadata's (False if it has none). A plain zip
+                whose size fits both readings must say.
 
         Returns:
             The agent.
@@ -778,7 +839,8 @@ class PolicyAgent:
         """
         zip_path = Path(zip_path)
         try:
-            algorithm, variant, use_guard, metadata, limit = _inspect(zip_path, observation, guard, u_max)
+            checked = _inspect(zip_path, observation, guard, u_max, design_context)
+            algorithm, variant, use_guard, metadata, limit = checked
         except ValueError as e:
             raise ValueError(f"{zip_path}: {e}") from e
         agent = cls(algorithm.load(zip_path), variant, use_guard, metadata, u_max=limit)
@@ -848,7 +910,11 @@ class PolicyAgent:
                 f"{obs_space.shape[0]}: build the env with {how}"
             )
         if self.observation == HISTORY:
-            self._check_history_env(env)
+            single = _first_sub_env(env) if hasattr(env, "num_envs") else env
+            if single is not None:  # a vector env whose sub-envs live elsewhere: the size was checked
+                self._check_history_env(single)
+        if not hasattr(env, "num_envs") and hasattr(env, "unwrapped"):
+            check_action_space(env)
         hint = f"(the policy's): build the env with u_max={self.u_max:g}"
         if _check_action_space(act_space, self.u_max, source="the env's", hint=hint) == "unit":
             config = getattr(getattr(env, "unwrapped", env), "config", None)
@@ -856,7 +922,7 @@ class PolicyAgent:
             if not math.isclose(float(env_u_max), self.u_max, rel_tol=1e-6):
                 raise ValueError(f"the env's u_max is {env_u_max:g} m/s, not {self.u_max:g} {hint}")
 
-    def _check_history_env(self, env: Any) -> None:
+    def _check_history_env(self, env: Any) -> None:  # one env (check_env finds a vector env's first)
         """The env's observation ends with the last D commands sent (:meth:`check_env`)."""
         inner = env
         while inner is not None:

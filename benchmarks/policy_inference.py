@@ -16,7 +16,6 @@ import platform
 import statistics
 import time
 
-import gymnasium as gym
 import numpy as np
 import torch
 
@@ -49,7 +48,7 @@ def main() -> None:
     torch.set_num_threads(1)
 
     agent = PolicyAgent.load(args.model)
-    env = gym.make("OMRPathFollow-v0", observation=agent.observation)
+    env = agent.make_env()
     mpc = MPCAgent.from_env(env, horizon=15)
     recorder = Recording(mpc)
     rollout(env, recorder, options={"scenario": "paper"}, max_steps=args.steps)

@@ -149,9 +149,10 @@ def main() -> None:
             "policy_violations": pv,
             "policy_terminated": term,
         }
+        interval = f" [{ci['low']:+.4f}, {ci['high']:+.4f}]" if len(ks) > 1 else " (one episode: no interval)"
         print(
             f"| {label} | {len(ks)} | {np.mean(mc):.4f} | {np.mean(pc):.4f} | {np.mean(pc) / np.mean(mc):.4f} | "
-            f"{ci['diff']:+.4f} [{ci['low']:+.4f}, {ci['high']:+.4f}] | {mv:.1f} | {pv:.1f} |"
+            f"{ci['diff']:+.4f}{interval} | {mv:.1f} | {pv:.1f} |"
         )
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=1))

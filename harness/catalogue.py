@@ -216,13 +216,12 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
 
 
 def _history_of(spec: AgentSpec) -> tuple[int, bool]:
-    """D and the design flag of an ``"extended+history"`` policy's zip (``history_length``, ``design_context``)."""
-    from agents.policy import read_metadata  # SB3 and torch: imported only when a policy runs
+    """D and the design flag of an ``"extended+history"`` policy's zip (:func:`agents.policy.history_spec`)."""
+    from agents.policy import history_spec  # SB3 and torch: imported only when a policy runs
 
     if spec.model is None:
         raise ValueError(f"{spec.name} has no model file, so its history length is not known")
-    metadata = read_metadata(spec.model)
-    return int(metadata["history_length"]), bool(metadata.get("design_context", False))
+    return history_spec(spec.model)
 
 
 def make_agent(spec: AgentSpec, env: gym.Env) -> Controller:

@@ -449,6 +449,12 @@ class TrainOptions:
                 f"design_context: the design constants follow the command history; pass --observation "
                 f"extended+history (got {self.observation.value})",
             )
+        if self.design_context and self.perturbation is PerturbationPreset.NOMINAL:
+            raise OptionsError(
+                "design_context",
+                "design_context: on the nominal robot the design constants are 0 at every scale, so they tell the "
+                "policy nothing; pass --perturbation (e.g. realistic) with --perturbation-scales",
+            )
         rollout = self.n_steps * self.num_envs
         if self.batch_size > rollout:
             raise OptionsError(

@@ -36,6 +36,7 @@ from omr_gym.validation import positive_int
 
 __all__ = [
     "DESIGN_SIZE",
+    "EXTENDED_SIZE",
     "TAU_BOUND",
     "CommandHistory",
     "append_history",
@@ -48,6 +49,8 @@ __all__ = [
 DESIGN_SIZE = 3
 #: Bound on tau / Delta in the observation space (1 s at the paper's 0.05 s).
 TAU_BOUND = 20.0
+#: Values of the extended observation, which the history follows.
+EXTENDED_SIZE = 10
 
 
 def check_history_length(length: Any, delay: int) -> int:
@@ -100,14 +103,14 @@ def history_space(base: spaces.Box, length: int, u_max: float, design: bool = Fa
 
 
 def append_history(obs: Any, history: np.ndarray, design: np.ndarray | None = None) -> np.ndarray:
-    """The observations (n,) or (N, n), the commands (D,) or (N, D) and the design constants (3,) or (N, 3)."""
+    """One observation (n,), its commands (D,) and design constants (3,); or a batch: (N, n), (N, D), (N, 3)."""
     parts = [np.asarray(obs, np.float32), np.asarray(history, np.float32)]
     if design is not None:
         parts.append(np.asarray(design, np.float32))
     return np.concatenate(parts, axis=-1)
 
 
-class CommandHistory(gym.Wrapper):
+class CommandHistory(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """The extended observation plus the last ``length`` commands sent (module docstring).
 
     Args:
@@ -120,12 +123,19 @@ class CommandHistory(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, length: int, design: bool = False) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, length=length, design=design)
         super().__init__(env)
         cfg = env.unwrapped.config  # type: ignore[attr-defined]
         if cfg.observation is not Observation.EXTENDED:
             raise ValueError(
                 f"CommandHistory appends the commands to the extended observation; the env gives "
                 f"{cfg.observation.value!r}: build it with observation='extended'"
+            )
+        size = env.observation_space.shape[0] if env.observation_space.shape else None
+        if size != EXTENDED_SIZE:
+            raise ValueError(
+                f"CommandHistory appends the commands to the extended observation ({EXTENDED_SIZE} values); the "
+                f"wrapped env gives {size} (a CommandHistory inside another?): wrap the extended env once"
             )
         self.length = check_history_length(length, cfg.plant.delay_steps)
         if not isinstance(design, bool | np.bool_):

@@ -19,7 +19,31 @@ from omr_gym.observation import action_from_speed
 from omr_gym.paths import Path
 from omr_gym.validation import finite_float, positive_int
 
-__all__ = ["Episode", "rollout"]
+__all__ = ["Episode", "check_action_space", "rollout"]
+
+
+def check_action_space(env: Any) -> None:
+    """Refuse a wrapper chain that rescaled the env's action space (``RescaleAction``).
+
+    An agent's u_R in m/s is mapped onto the env's *own* action (its ``action_scale``); a
+    wrapper that moved the bounds would reinterpret that action, so the robot would get
+    another speed.  Unbounded spaces (``ClipAction``) keep the mapping and are accepted.
+
+    Raises:
+        ValueError: the outer action space has other finite bounds than the env's own.
+    """
+    outer, inner = env.action_space, env.unwrapped.action_space
+    if outer is inner or not isinstance(outer, gym.spaces.Box) or not isinstance(inner, gym.spaces.Box):
+        return
+    if not (np.all(np.isfinite(outer.low)) and np.all(np.isfinite(outer.high))):
+        return
+    if outer.shape != inner.shape or not (np.allclose(outer.low, inner.low) and np.allclose(outer.high, inner.high)):
+        raise ValueError(
+            f"a wrapper rescaled the env's action space from [{float(inner.low.flat[0]):g}, "
+            f"{float(inner.high.flat[0]):g}] to [{float(outer.low.flat[0]):g}, {float(outer.high.flat[0]):g}], "
+            "so an agent's u_R would reach the robot as another speed: build the env with action_scale='unit' "
+            "(actions in [-1, 1]) instead of RescaleAction"
+        )
 
 
 def _speed(name: str, value: Any) -> float:
@@ -96,8 +120,12 @@ def rollout(
 
     Returns:
         The :class:`Episode`.
+
+    Raises:
+        ValueError: a wrapper rescaled the env's action space (:func:`check_action_space`).
     """
     limit = None if max_steps is None else positive_int("max_steps", max_steps)
+    check_action_space(env)
     cfg = env.unwrapped.config  # type: ignore[attr-defined]
     obs, info = env.reset(seed=seed, options=options)
     path = info["path"]

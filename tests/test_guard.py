@@ -82,6 +82,16 @@ def test_unit_action_scale_through_rollout_and_guard():
         assert not info["saturated"] and info["action"] == pytest.approx(min(0.4, limit), rel=2e-6)
 
 
+def test_rollout_refuses_a_rescaled_action_space_and_accepts_an_unbounded_one():
+    agent = ConstantSpeedAgent(0.2)
+    message = r"rescaled the env's action space from \[0, 0.4\] to \[-1, 1\].*action_scale='unit'"
+    with pytest.raises(ValueError, match=message):
+        rollout(gym.wrappers.RescaleAction(gym.make(ENV_ID), np.float32(-1), np.float32(1)), agent, seed=0, max_steps=3)
+    plain = rollout(gym.make(ENV_ID), agent, seed=0, max_steps=50)
+    clipped = rollout(gym.wrappers.ClipAction(gym.make(ENV_ID)), agent, seed=0, max_steps=50)
+    assert clipped.cost == plain.cost  # the same u_R reaches the robot
+
+
 class _Returns:
     def __init__(self, value):
         self.value = value

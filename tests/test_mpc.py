@@ -335,6 +335,28 @@ def test_agents_of_one_process_share_a_compiled_model_and_keep_their_own_state()
     assert len(mpc._COMPILED) == 2 and other.model._model is not six
 
 
+def test_the_compiled_model_cache_drops_the_least_recently_used(monkeypatch):
+    import agents.mpc as mpc
+
+    monkeypatch.setattr(mpc, "_COMPILED", {})
+    monkeypatch.setattr(mpc, "COMPILED_CACHE_SIZE", 2)
+    x = ca.SX.sym("x")
+    functions = {k: ca.Function(f"f{k}", [x], [x * k]) for k in (2, 3, 4)}
+
+    def compiled(k):
+        fn, ok = mpc._compile(functions[k], [x], [x * k], ("-O0",))
+        assert ok and float(fn(1.5)) == 1.5 * k
+        return fn
+
+    two = compiled(2)
+    compiled(3)
+    assert compiled(2) is two  # a hit: 2 is now the most recently used
+    compiled(4)  # evicts 3, not 2
+    assert compiled(2) is two and len(mpc._COMPILED) == 2
+    keys = [key[0] for key in mpc._COMPILED]
+    assert functions[3].serialize() not in keys
+
+
 @pytest.mark.parametrize("solver", ["ipopt", "sqpmethod"])
 def test_nlpsol_backends_keep_the_wheel_limit(solver):
     env = gym.make("OMRPathFollow-v0", saturation="clip")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -149,6 +150,55 @@ def test_a_design_context_policy_round_trips_and_refuses_an_env_without_the_cons
         write_metadata(copy, {**meta, **bad})
         with pytest.raises(ValueError, match=match):
             PolicyAgent.load(copy)
+
+
+def test_design_constants_need_a_perturbation_and_a_history_wraps_the_extended_env_once():
+    with pytest.raises(OptionsError, match="on the nominal robot the design constants are 0"):
+        TrainOptions(observation="extended+history", design_context=True)
+    inner = CommandHistory(gym.make(ENV_ID, observation="extended"), 1, design=True)
+    with pytest.raises(ValueError, match=r"the wrapped env gives 14 \(a CommandHistory inside another\?\)"):
+        CommandHistory(inner, 1)
+    again = gym.make(inner.spec)  # the wrapper records its arguments: the spec rebuilds it
+    assert isinstance(again, CommandHistory) and (again.length, again.design) == (1, True)
+
+
+def test_vector_envs_of_the_policy_s_own_env_pass_check_env_and_rescaled_actions_do_not(design_zip):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    agent = PolicyAgent.load(design_zip)
+    sync = gym.make_vec(ENV_ID, 2, "sync", observation="extended", perturbation="realistic", wrappers=[agent.wrap_env])
+    agent.check_env(sync)
+    agent.check_env(DummyVecEnv([lambda: agent.make_env(perturbation="realistic")] * 2))
+    with pytest.raises(ValueError, match="CommandHistory has design=False"):
+        agent.check_env(DummyVecEnv([lambda: _history_env(4, perturbation="realistic")] * 2))
+    with pytest.raises(ValueError, match="rescaled the env's action space"):
+        agent.check_env(gym.wrappers.RescaleAction(agent.make_env(perturbation="realistic"), -1.0, 1.0))
+
+
+def test_a_plain_zip_whose_size_fits_both_readings_must_say_which(design_zip, tmp_path):
+    from agents.policy import history_spec
+
+    plain = tmp_path / "plain.zip"
+    with zipfile.ZipFile(design_zip) as src, zipfile.ZipFile(plain, "w") as dst:
+        for item in src.infolist():
+            if item.filename != "omr_gym.json":
+                dst.writestr(item, src.read(item.filename))
+    with pytest.raises(ValueError, match=r"with 4 commands, or with 1 commands and the 3 design constants"):
+        PolicyAgent.load(plain, observation="extended+history")
+    agent = PolicyAgent.load(plain, observation="extended+history", design_context=True)
+    assert (agent.history_length, agent.design_context) == (1, True)
+    assert PolicyAgent.load(plain, observation="extended+history", design_context=False).history_length == 4
+    assert history_spec(design_zip) == (1, True)
+    no_length = tmp_path / "ppo_dr_omr.zip"  # evaluate.py reads the zip as PolicyAgent.load does
+    no_length.write_bytes(design_zip.read_bytes())
+    write_metadata(no_length, {k: v for k, v in read_metadata(design_zip).items() if k != "history_length"})
+    env = make_env(agent_spec("PPO-DR", None, tmp_path), "eight", 20, observation="extended+history")
+    assert isinstance(env, CommandHistory) and (env.length, env.design) == (1, True)
+    no_design = tmp_path / "no_design.zip"
+    no_design.write_bytes(design_zip.read_bytes())
+    write_metadata(no_design, {k: v for k, v in read_metadata(design_zip).items() if k != "design_context"})
+    with pytest.raises(ValueError, match=r"without design constants; with them \(design_context\) it would be 1"):
+        PolicyAgent.load(no_design)
 
 
 @pytest.fixture(scope="module")
