@@ -15,7 +15,7 @@ from omr_gym.info import EpisodeEnd
 from omr_gym.paths import Circle, Line, Path, TangentOrientation, make_path, random_closed_curve
 from omr_gym.validation import positive_float
 
-__all__ = ["STANDSTILL_STEPS", "episode_end", "make_env_path", "warn_standstill"]
+__all__ = ["STANDSTILL_STEPS", "draw_path", "episode_end", "make_env_path", "path_choices", "warn_standstill"]
 
 #: Consecutive steps at u_R = 0 (5 s) after which the env warns, once, that the robot stands still.
 STANDSTILL_STEPS = 100
@@ -56,6 +56,61 @@ def make_env_path(spec: Any, theta_d: Any, rng: np.random.Generator | int | None
     if isinstance(spec, list):
         spec = np.asarray(spec, dtype=float)
     return make_path(spec, orientation=orientation)
+
+
+#: One entry of a path choice: a built named path, or None for a new random curve at each draw.
+Choice = tuple[Path | None, ...]
+
+
+def path_choices(spec: Any, theta_d: Any) -> Choice | None:
+    """The paths of a path choice (``path=["eight", "circle", "random"]``), or None for any other spec.
+
+    A path choice is a non-empty list or tuple of names of closed paths (``"eight"``,
+    ``"circle"``, ``"circle:R"``, ``"random"``); every reset draws one of them uniformly
+    from the reset's generator (:func:`draw_path`).  The named paths are built here once.
+
+    Args:
+        spec: The env's ``path`` argument.
+        theta_d: As :func:`make_env_path`.
+
+    Returns:
+        One entry per name (None for ``"random"``), or None if ``spec`` is not a list or tuple
+        of names (waypoint arrays, given as nested lists of numbers, are not a choice).
+
+    Raises:
+        ValueError: An empty choice, an entry that is not a name, or an open path (a line).
+    """
+    if not isinstance(spec, (list, tuple)) or not any(isinstance(name, str) for name in spec):
+        if isinstance(spec, (list, tuple)) and len(spec) == 0:
+            raise ValueError("path=[] is empty; a path choice lists one or more closed path names")
+        return None
+    out: list[Path | None] = []
+    for name in spec:
+        if not isinstance(name, str):
+            raise ValueError(f"path choice {spec!r}: every entry must be a path name (a str), got {name!r}")
+        if name == "random":
+            out.append(None)
+            continue
+        path = make_env_path(name, theta_d, 0)
+        if not path.closed:
+            raise ValueError(f"path choice {spec!r}: {name!r} is an open path; a choice lists closed paths only")
+        out.append(path)
+    return tuple(out)
+
+
+def draw_path(choices: Choice, theta_d: Any, rng: np.random.Generator) -> Path:
+    """One path of a path choice, drawn uniformly from ``rng`` (then a curve from it for ``"random"``).
+
+    Args:
+        choices: From :func:`path_choices`.
+        theta_d: As :func:`make_env_path`.
+        rng: The episode's generator (the single env's ``np_random``, the batched env's sub-env's).
+
+    Returns:
+        The episode's path.
+    """
+    chosen = choices[int(rng.integers(len(choices)))]
+    return make_env_path("random", theta_d, rng) if chosen is None else chosen
 
 
 def _parametrised_path(spec: str, orientation: Any) -> Path:

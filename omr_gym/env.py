@@ -10,7 +10,14 @@ import gymnasium as gym
 import numpy as np
 
 from omr_gym.backend import MATH
-from omr_gym.closed_loop import STANDSTILL_STEPS, episode_end, make_env_path, warn_standstill
+from omr_gym.closed_loop import (
+    STANDSTILL_STEPS,
+    draw_path,
+    episode_end,
+    make_env_path,
+    path_choices,
+    warn_standstill,
+)
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import max_feasible_speed, tracking_errors
 from omr_gym.cost import SATURATION_TOLERANCE, stage_cost
@@ -102,8 +109,9 @@ class OMRPathFollowEnv(gym.Env):
     env = gym.make("OMRPathFollow-v0", path="eight", saturation="clip")
     ```
 
-    ``path``: ``"eight"``, ``"circle"``, ``"line"``, ``"random"``, a ``Path`` or an N x 2
-    waypoint array; ``theta_d``: a number (constant, default 3 pi / 2), ``"tangent"`` or an
+    ``path``: ``"eight"``, ``"circle"``, ``"line"``, ``"random"``, a ``Path``, an N x 2
+    waypoint array, or a list of closed path names (``["eight", "circle", "random"]``: one
+    drawn per reset from the reset's generator); ``theta_d``: a number (constant, default 3 pi / 2), ``"tangent"`` or an
     ``Orientation``; ``saturation``: ``"clip"`` (default), ``"none"``, ``"scale"``,
     ``"priority"`` with ``priority_share`` in [0, 1]; ``robot``: ``RobotParams`` or a dict of
     its fields; ``q_max``; ``gains``: ``ControlGains`` or a dict; ``u_ref``; ``u_max``;
@@ -136,7 +144,12 @@ class OMRPathFollowEnv(gym.Env):
         self.metadata = {**type(self).metadata, "render_fps": _frames_per_second(self.config.dt)}
         self._theta_d = theta_d
         self._random_path = isinstance(path, str) and path == "random"
-        self.path: Path = make_env_path(path, theta_d, 0)
+        self._choices = path_choices(path, theta_d)  # None unless path lists names to draw from
+        self.path: Path = (
+            make_env_path(path, theta_d, 0)
+            if self._choices is None
+            else draw_path(self._choices, theta_d, np.random.default_rng(0))
+        )
         self.render_mode = render_mode
         self._renderer: Any = None
 
@@ -187,7 +200,9 @@ class OMRPathFollowEnv(gym.Env):
         options = check_reset_options(options)  # first: a bad option changes nothing
         check_arc_length(options, self.path)  # (a random path is closed: any s is on it)
         super().reset(seed=seed)
-        if self._random_path:
+        if self._choices is not None:
+            self.path = draw_path(self._choices, self._theta_d, self.np_random)
+        elif self._random_path:
             self.path = make_env_path("random", self._theta_d, self.np_random)
         x, y, theta, s = state = initial_state(self.path, self.np_random, options)
         if self._renderer is not None:

@@ -92,7 +92,7 @@ INFO_KEYS: tuple[InfoKey, ...] = (
         "metrics only, never for agents: the true pose, errors and plant (docs/robustness.md; "
         "the same as the measured keys in the nominal preset)",
     ),
-    InfoKey("path", "", (), "reset", "the episode's Path object (new at every reset on path='random')"),
+    InfoKey("path", "", (), "reset", "the episode's Path object (new at every reset on 'random' or a path choice)"),
     InfoKey("wheel_speeds_commanded", "m/s", (3,), "step", "wheel speeds (q1, q2, q3) the law commanded, Eq. 4"),
     InfoKey("wheel_speeds_applied", "m/s", (3,), "step", "wheel speeds after the saturation strategy"),
     InfoKey("body_velocity", "m/s, m/s, rad/s", (3,), "step", "applied body velocity (u, v, omega), Eq. 6"),

@@ -55,7 +55,14 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from omr_gym.backend import NUMPY
-from omr_gym.closed_loop import STANDSTILL_STEPS, episode_end, make_env_path, warn_standstill
+from omr_gym.closed_loop import (
+    STANDSTILL_STEPS,
+    draw_path,
+    episode_end,
+    make_env_path,
+    path_choices,
+    warn_standstill,
+)
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import LawOutput, max_feasible_speed, tracking_errors
 from omr_gym.cost import SATURATION_TOLERANCE, stage_cost
@@ -155,13 +162,19 @@ class OMRPathFollowVectorEnv(VectorEnv):
         """One Path per sub-env; equal specs share one Path object (the law is evaluated once per object)."""
         if len(specs) != self.num_envs:
             raise ValueError(f"paths must give one spec per sub-env ({self.num_envs}), got {len(specs)}")
-        self._random = np.array([isinstance(p, str) and p == "random" for p in specs])
+        self._choices = [path_choices(p, self._theta_d) for p in specs]  # None unless a list of names
+        chosen = [c is not None for c in self._choices]
+        self._random = np.array([isinstance(p, str) and p == "random" for p in specs]) | chosen
         built: dict[Any, Path] = {}
         out = []
-        for spec in specs:
+        for spec, choices in zip(specs, self._choices, strict=True):
             key = spec if isinstance(spec, str) else id(spec)
             if key not in built:
-                built[key] = make_env_path(spec, self._theta_d, 0)
+                built[key] = (
+                    make_env_path(spec, self._theta_d, 0)
+                    if choices is None
+                    else draw_path(choices, self._theta_d, np.random.default_rng(0))
+                )
             out.append(built[key])
         return out
 
@@ -258,7 +271,10 @@ class OMRPathFollowVectorEnv(VectorEnv):
             rng = self.rngs[i]
             if rng is None:
                 rng = self.rngs[i] = seeding.np_random()[0]
-            if self._random[i]:
+            choices = self._choices[i]
+            if choices is not None:
+                self.paths[i] = draw_path(choices, self._theta_d, rng)
+            elif self._random[i]:
                 self.paths[i] = make_env_path("random", self._theta_d, rng)
             self._x[i], self._y[i], self._theta[i], self._s[i] = initial_state(self.paths[i], rng, options)
             self._steps[i] = 0
