@@ -23,17 +23,26 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from harness.baselines import (  # noqa: E402
+    EVAL_EPISODES,
+    EVALUATIONS,
     checkpoints,
     evaluate_controller,
     mpc_reference,
     plot_learning_curves,
     seed_table,
+    selected_model,
     table,
     train,
     train_seed,
 )
 from harness.zoo import load_agent, recipe_hyperparams  # noqa: E402
 from omr_gym.hyperparams import recipe  # noqa: E402
+
+
+def _digest(algo: str, args: argparse.Namespace) -> str:
+    """The recipe's and the validation's fingerprint: runs of another recipe or protocol are not reused."""
+    protocol = f"evaluations={args.evaluations},episodes={args.eval_episodes}".encode()
+    return hashlib.sha256(recipe(algo).read_bytes() + protocol).hexdigest()[:12]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -46,6 +55,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "baselines")
     parser.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "baselines_learning_curves.png")
     parser.add_argument("--no-train", action="store_true", help="only tabulate the runs already in results.json")
+    parser.add_argument(
+        "--evaluations",
+        type=int,
+        default=0,
+        help=f"validations per run, the table then evaluates the best (0: none, the last model; e.g. {EVALUATIONS})",
+    )
+    parser.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="episodes per validation")
     args = parser.parse_args(argv)
 
     budgets = {algo: int(float(recipe_hyperparams(algo)["n_timesteps"])) for algo in args.algos}
@@ -54,7 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     store = args.out / "results.json"
     rows = json.loads(store.read_text()) if store.is_file() else []
     for algo in args.algos:
-        digest = hashlib.sha256(recipe(algo).read_bytes()).hexdigest()[:12]  # a changed recipe trains again
+        digest = _digest(algo, args)  # a changed recipe or validation trains again
         for index in range(args.seeds):
             seed, steps = train_seed(index), budgets[algo]
             if any(r["algo"] == algo and r["seed"] == seed and r["steps"] == steps and r.get("recipe") == digest
@@ -70,18 +86,23 @@ def main(argv: list[str] | None = None) -> None:
                 steps,
                 args.out / f"{algo}_s{seed}_n{steps}_{digest}",
                 save_freq=max(1, steps // args.points),
+                eval_freq=max(1, steps // args.evaluations) if args.evaluations > 0 else -1,
+                eval_episodes=args.eval_episodes,
             )
             load = os.getloadavg()[0]  # the machine's load at the end of the training
             curve = [
                 (n, evaluate_controller(load_agent(z), held_out=False)["paper"]["cost"])
                 for n, z in checkpoints(run.folder)
             ]
-            final = evaluate_controller(load_agent(run.folder))
-            curve.append((steps, final["paper"]["cost"]))
+            last = evaluate_controller(load_agent(run.folder))
+            curve.append((steps, last["paper"]["cost"]))
+            model = selected_model(run.folder)
+            final = evaluate_controller(load_agent(model)) if model.name == "best_model.zip" else last
             rows.append({"algo": algo, "seed": seed, "steps": steps, "wall_time_s": run.wall_time_s, "load": load,
-                         "recipe": digest, "curve": curve, "final": final, "folder": str(run.folder)})  # fmt: skip
+                         "recipe": digest, "curve": curve, "final": final, "last": last, "model": model.name,
+                         "folder": str(run.folder)})  # fmt: skip
             store.write_text(json.dumps(rows, indent=1))
-    digests = {algo: hashlib.sha256(recipe(algo).read_bytes()).hexdigest()[:12] for algo in args.algos}
+    digests = {algo: _digest(algo, args) for algo in args.algos}
     selected = [
         r for r in rows
         if r["algo"] in args.algos and r["steps"] == budgets[r["algo"]] and r.get("recipe") == digests[r["algo"]]

@@ -34,6 +34,8 @@ from omr_gym.hyperparams import recipe
 from omr_gym.rollout import rollout
 
 __all__ = [
+    "EVALUATIONS",
+    "EVAL_EPISODES",
     "HELD_OUT_PATHS",
     "HELD_OUT_SEEDS",
     "Run",
@@ -44,6 +46,7 @@ __all__ = [
     "ratios",
     "saturated_fraction",
     "seed_table",
+    "selected_model",
     "table",
     "train",
     "train_seed",
@@ -54,6 +57,10 @@ HELD_OUT_PATHS: tuple[str, ...] = ("eight", "circle", "random")
 HELD_OUT_SEEDS: tuple[int, ...] = tuple(range(20))
 #: The observation variant the shipped recipes train on.
 OBSERVATION = "extended"
+#: Episodes per validation of :func:`train` (rl-zoo3's ``--eval-episodes``).
+EVAL_EPISODES = 20
+#: Validations per run in ``benchmarks/baselines.py`` (``--eval-freq`` = budget / this).
+EVALUATIONS = 12
 
 
 def train_seed(index: int) -> int:
@@ -162,8 +169,22 @@ class Run:
     wall_time_s: float
 
 
-def train(algo: str, seed: int, steps: int, log_folder: str | os.PathLike[str], save_freq: int) -> Run:
+def train(
+    algo: str,
+    seed: int,
+    steps: int,
+    log_folder: str | os.PathLike[str],
+    save_freq: int,
+    eval_freq: int = -1,
+    eval_episodes: int = EVAL_EPISODES,
+) -> Run:
     """Train ``algo`` from scratch with the shipped recipe: the documented rl-zoo3 command.
+
+    With ``eval_freq`` > 0, rl-zoo3's EvalCallback runs the deterministic policy every
+    ``eval_freq`` env steps for ``eval_episodes`` episodes of the recipe's env (its
+    ``env_kwargs``: training paths and random starts, the paper's cost, no reward
+    normalisation; one eval env seeded with ``seed``, so never a held-out reset seed) and
+    keeps the best mean return as ``best_model.zip`` (:func:`selected_model`).
 
     Args:
         algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
@@ -172,6 +193,8 @@ def train(algo: str, seed: int, steps: int, log_folder: str | os.PathLike[str], 
         log_folder: rl-zoo3's ``-f``.
         save_freq: Checkpoint every this many env steps (``--save-freq``; rl-zoo3 divides it
             by ``n_envs`` for SB3's CheckpointCallback).
+        eval_freq: Validate every this many env steps (``--eval-freq``; -1: never).
+        eval_episodes: Episodes per validation (``--eval-episodes``).
 
     Returns:
         The :class:`Run`.
@@ -182,7 +205,8 @@ def train(algo: str, seed: int, steps: int, log_folder: str | os.PathLike[str], 
     cmd = [
         sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", ENV_ID, "--gym-packages", "omr_gym",
         "--conf-file", str(recipe(algo)), "-n", str(steps), "--seed", str(seed), "-f", str(log_folder),
-        "--save-freq", str(save_freq), "--eval-freq", "-1", "--num-threads", "1",
+        "--save-freq", str(save_freq), "--eval-freq", str(eval_freq), "--eval-episodes", str(eval_episodes),
+        "--n-eval-envs", "1", "--num-threads", "1",
         "--verbose", "0", *eval_env_kwargs_args(algo),
     ]  # fmt: skip
     root = Path(__file__).resolve().parents[1]
@@ -193,6 +217,19 @@ def train(algo: str, seed: int, steps: int, log_folder: str | os.PathLike[str], 
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stdout[-2000:]}\n{result.stderr[-3000:]}")
     return Run(algo, seed, steps, run_directory(log_folder, algo), elapsed)
+
+
+def selected_model(folder: str | os.PathLike[str]) -> Path:
+    """The model the table evaluates: rl-zoo3's ``best_model.zip`` if validation ran, else the last model.
+
+    Args:
+        folder: The run folder.
+
+    Returns:
+        The zip.
+    """
+    best = Path(folder) / "best_model.zip"
+    return best if best.is_file() else Path(folder) / f"{ENV_ID}.zip"
 
 
 def checkpoints(folder: str | os.PathLike[str]) -> list[tuple[int, Path]]:

@@ -4,16 +4,19 @@
 # action_scale unit: the action is in [-1, 1], mapped onto u_R in [0, u_max]; the Gaussian
 # policy's initial mean 0 is u_R = 0.2 m/s = u_ref (the physical Box(0, 0.4) would start it
 # at a standstill). The extended observation carries the path's curvature ahead and the
-# largest feasible u_R, what a policy needs to slow down before a bend on any path; path
-# random draws a new closed curve at every reset, so the policy sees bends of every kind
-# (the eight and the circle of the evaluation stay unseen). Only the reward
-# is normalised (VecNormalize): the model zip alone is then the policy, with no statistics
-# to carry (the observation is bounded and of order one).
+# largest feasible u_R, what a policy needs to slow down before a bend on any path. The path
+# choice draws the eight, the default circle or a new random closed curve at every reset
+# (random curves alone turn left almost everywhere and never as tightly as the eight);
+# training episodes end after 300 steps (truncated: the value bootstraps), so a budget holds
+# four times as many start transients, where most of the cost is. Only the reward is
+# normalised (VecNormalize): the model zip alone is then the policy, with no statistics to
+# carry (the observation is bounded and of order one). docs/baselines.md: what it reaches.
 OMRPathFollow-v0:
   env_kwargs:
     action_scale: unit
     observation: extended
-    path: random
+    path: [eight, circle, random]
+    max_episode_steps: 300
   n_envs: 8
   n_timesteps: !!float 8e5
   policy: MlpPolicy
