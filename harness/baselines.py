@@ -4,7 +4,8 @@
 ``docs/figures/baselines_*.png`` from this module.  Each run is the documented rl-zoo3 command
 (``python -m rl_zoo3.train ... --conf-file <shipped recipe>``) in a subprocess, with
 checkpoints every ``save_freq`` steps; the checkpoints give the learning curve (the paper
-scenario's cost as a ratio to MPC15's), the final model gives the table: the paper scenario
+scenario's cost as a ratio to MPC15's), the final model (or, with validation during
+training, rl-zoo3's best model: :func:`selected_model`) gives the table: the paper scenario
 and 20 held-out random starts (``reset(seed=0..19)``) on the eight, a circle and random
 curves.  Training seeds are ``1000 * (k + 1)`` for seed index k: rl-zoo3 seeds sub-env i
 with ``seed + i`` and later episodes draw from those generators, so no evaluation seed is

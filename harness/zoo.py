@@ -23,7 +23,8 @@ rl-zoo3 2.9 builds its evaluation env (``--eval-freq`` during training, every tr
 ``env_kwargs``: without ``--eval-env-kwargs`` it evaluates on the default env (3 errors,
 actions in m/s), and the policy, trained on the recipe's 10-value observation, fails there
 ("Unexpected observation shape").  Pass the recipe's env_kwargs again,
-``--eval-env-kwargs action_scale:"'unit'" observation:"'extended'" path:"'random'"``
+``--eval-env-kwargs action_scale:"'unit'" observation:"'extended'"
+path:"['eight','circle','random']" max_episode_steps:300``
 (:func:`eval_env_kwargs_args` writes them); ``python -m harness.zoo train`` adds them when
 the command has a ``--conf-file`` and no ``--eval-env-kwargs``.
 
