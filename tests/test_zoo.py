@@ -69,7 +69,8 @@ def test_untrained_ppo_from_the_recipe_drives_at_u_ref(tmp_path):
 
     model = untrained_model("ppo", seed=0, log_folder=tmp_path)
     kwargs = recipe_hyperparams("ppo")["env_kwargs"]
-    env = gym.make(ENV_ID, **{**kwargs, "path": "eight"})  # the paper's path (the recipe trains on random curves)
+    # The paper's path and episode length (the recipe trains on a path choice, 300-step episodes).
+    env = gym.make(ENV_ID, **{**kwargs, "path": "eight", "max_episode_steps": 1200})
     agent = PolicyAgent(model, kwargs["observation"])
     assert agent.action_scale == "unit"
     policy = rollout(env, agent, options={"scenario": "paper"})
