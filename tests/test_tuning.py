@@ -29,8 +29,9 @@ from omr_gym.hyperparams import recipe  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PORT = 5432  # only names the socket file: the server listens on no TCP port
-#: One worker: rl-zoo3's SAC sampler on the shipped recipe, a budget of one episode (the
-#: recipe's learning_starts is 1000, so about 200 gradient steps) and one evaluation episode.
+#: One worker: rl-zoo3's SAC sampler on the shipped recipe, a budget of 1200 steps (four of the
+#: recipe's 300-step training episodes; its learning_starts is 1000, so about 200 gradient
+#: steps) and one evaluation episode.
 WORKER_STEPS = 1200
 
 
