@@ -34,6 +34,20 @@ def make_env(**kwargs: Any) -> gym.Env:
     return gym.make(ENV_ID, **kwargs)
 
 
+def drive(env: gym.Env, agent: Any, steps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """``steps`` steps of ``agent`` from ``reset(seed)``; returns the actions, the last observation and info."""
+    obs, info = env.reset(seed=seed)
+    agent.reset()
+    actions = []
+    for _ in range(steps):
+        u = agent.act(obs, info)
+        actions.append(u)
+        obs, _, terminated, truncated, info = env.step(np.array([u]))
+        if terminated or truncated:
+            break
+    return np.array(actions), obs, info
+
+
 def paper_episode(agent_factory: Any, **env_kwargs: Any) -> Episode:
     """One 60 s episode from the paper's start: ``agent_factory(env)`` builds the agent."""
     env = make_env(**env_kwargs)

@@ -8,6 +8,7 @@ import casadi as ca
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import drive
 
 import omr_gym  # noqa: F401  (registers the env)
 from agents.constant import ConstantSpeedAgent
@@ -303,14 +304,7 @@ def _fresh_agent_commands(seed: int, horizon: int = 6, steps: int = 20) -> tuple
     """A new agent (as a grid builds one per episode) and its first commands from reset(seed)."""
     env = gym.make("OMRPathFollow-v0", saturation="clip")
     agent = MPCAgent.from_env(env, horizon=horizon)
-    obs, info = env.reset(seed=seed)
-    agent.reset()
-    commands = []
-    for _ in range(steps):
-        u = agent.act(obs, info)
-        commands.append(u)
-        obs, *_, info = env.step(np.array([u], np.float32))
-    return agent, commands
+    return agent, drive(env, agent, steps, seed)[0].tolist()
 
 
 @pytest.mark.slow

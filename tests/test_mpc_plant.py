@@ -10,6 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import drive
 
 import omr_gym  # noqa: F401  (registers the env)
 from agents.mpc import MPCAgent
@@ -34,20 +35,6 @@ PLANTS = {
 
 def oracle_for(env, horizon: int = 6) -> OracleAgent:
     return OracleAgent(PlantMPCAgent.from_env(env, horizon=horizon, jit=False), env)
-
-
-def drive(env, agent, steps: int, seed: int = 0):
-    """``steps`` steps of ``agent`` from ``reset(seed)``; returns the actions and the last info."""
-    obs, info = env.reset(seed=seed)
-    agent.reset()
-    actions = []
-    for _ in range(steps):
-        u = agent.act(obs, info)
-        actions.append(u)
-        obs, _, terminated, truncated, info = env.step(np.array([u]))
-        if terminated or truncated:
-            break
-    return np.array(actions), obs, info
 
 
 # ------------------------------------------------------------------------------ prediction
