@@ -259,7 +259,7 @@ def test_ctrl_c_stops_parallel_rollouts_within_seconds(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "results.json").write_text('{"earlier": true}\n')
-    # 40 MPC episodes: about a minute of work on two workers.
+    # 400 MPC episodes: minutes of work on two workers (a process compiles each MPC once).
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -267,7 +267,7 @@ def test_ctrl_c_stops_parallel_rollouts_within_seconds(tmp_path):
             "--workers",
             "2",
             "--seeds",
-            "20",
+            "200",
             "--agents",
             "MPC15,MPC3",
             "--no-plots",

@@ -352,12 +352,12 @@ def test_ctrl_c_on_ray_exits_130_and_writes_nothing(tmp_path):
     env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
     proc = subprocess.Popen(
         [
-            sys.executable, str(SCRIPT), "--ray-address", "local", "--workers", "2", "--seeds", "20",
+            sys.executable, str(SCRIPT), "--ray-address", "local", "--workers", "2", "--seeds", "200",
             "--agents", "MPC15,MPC3", "--no-plots", "--out", str(out),
         ],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
-    time.sleep(20.0)  # Ray is up and the MPC episodes are running by now
+    time.sleep(20.0)  # Ray is up and the MPC episodes are running by now (400 of them: minutes of work)
     assert proc.poll() is None, proc.communicate()
     t0 = time.monotonic()
     proc.send_signal(signal.SIGINT)
