@@ -299,6 +299,25 @@ class HorizonExpressions(NamedTuple):
     states: Symbolic
     errors: Symbolic
 
+    @classmethod
+    def stack(cls, u: Symbolic, p: Symbolic, *rows: list) -> HorizonExpressions:
+        """The expressions from the per-step lists a horizon's unrolling builds.
+
+        ``rows`` are the lists of residuals, their Jacobians, wheel speeds, their Jacobians
+        (stacked as rows), states and errors (as columns), in the order of the fields.
+        """
+        res, jac_res, wheels, jac_wheels, states, errors = rows
+        return cls(
+            u,
+            p,
+            ca.vertcat(*res),
+            ca.densify(ca.vertcat(*jac_res)),
+            ca.vertcat(*wheels),
+            ca.densify(ca.vertcat(*jac_wheels)),
+            ca.horzcat(*states),
+            ca.horzcat(*errors),
+        )
+
 
 def _terminal_function(problem: _Problem, sym: Any) -> ca.Function:
     """The function e = (x_e, y_e, theta_e) -> terminal residuals and their Jacobian d/de (3, 3)."""
@@ -337,16 +356,7 @@ def _horizon_expressions(problem: _Problem, sym: Any) -> HorizonExpressions:
         Z = A @ Z + B @ unit
         z = z_next
         states.append(z)
-    return HorizonExpressions(
-        u,
-        p,
-        ca.vertcat(*res),
-        ca.densify(ca.vertcat(*jac_res)),
-        ca.vertcat(*wheels),
-        ca.densify(ca.vertcat(*jac_wheels)),
-        ca.horzcat(*states),
-        ca.horzcat(*errors),
-    )
+    return HorizonExpressions.stack(u, p, res, jac_res, wheels, jac_wheels, states, errors)
 
 
 def reference_nlp(problem_or_env, horizon: int | None = None, sym=ca.MX, terminal_weight: float = 1.0) -> dict:

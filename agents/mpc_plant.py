@@ -258,16 +258,7 @@ def _plant_horizon_expressions(problem: _Problem, sym: Any, structure: _Structur
             Z = A @ Z + B @ unit
         z = z_next
         states.append(z)
-    return HorizonExpressions(
-        u,
-        p,
-        ca.vertcat(*res),
-        ca.densify(ca.vertcat(*jac_res)),
-        ca.vertcat(*wheels),
-        ca.densify(ca.vertcat(*jac_wheels)),
-        ca.horzcat(*states),
-        ca.horzcat(*errors),
-    )
+    return HorizonExpressions.stack(u, p, res, jac_res, wheels, jac_wheels, states, errors)
 
 
 class PlantMPCAgent(MPCAgent):

@@ -566,7 +566,8 @@ def write_sweep(
 ) -> tuple[str, list[os.PathLike[str]]]:
     """Write robustness_sweep.md, robustness_sweep.json and figures/robustness_sweep.png.
 
-    Only these files are touched (``--out docs`` updates the documentation's copy).
+    Only these files are touched (``--out docs`` rewrites them there; the table in
+    docs/robustness.md is a copy made by hand).
     """
     folder = out if isinstance(out, OutputDir) else OutputDir.check(out)
     doc = sweep_document(run, command, elapsed_s, run_id)
