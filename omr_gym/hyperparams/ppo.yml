@@ -10,7 +10,9 @@
 # training episodes end after 300 steps (truncated: the value bootstraps), so a budget holds
 # four times as many start transients, where most of the cost is. Only the reward is
 # normalised (VecNormalize): the model zip alone is then the policy, with no statistics to
-# carry (the observation is bounded and of order one). docs/baselines.md: what it reaches.
+# carry (the observation is bounded and of order one). The learning rate decays linearly to 0
+# over the budget (rl-zoo3's "lin_" schedule): at a constant rate the last model's paper cost
+# moved by 5-10 % between checkpoints. docs/baselines.md: what it reaches.
 OMRPathFollow-v0:
   env_kwargs:
     action_scale: unit
@@ -18,14 +20,14 @@ OMRPathFollow-v0:
     path: [eight, circle, random]
     max_episode_steps: 300
   n_envs: 8
-  n_timesteps: !!float 8e5
+  n_timesteps: !!float 1.6e6
   policy: MlpPolicy
   n_steps: 256
   batch_size: 256
   n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: !!float 3e-4
+  learning_rate: lin_3e-4
   clip_range: 0.2
   ent_coef: 0.0
   max_grad_norm: 0.5
