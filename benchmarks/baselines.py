@@ -98,9 +98,10 @@ def main(argv: list[str] | None = None) -> None:
             curve.append((steps, last["paper"]["cost"]))
             model = selected_model(run.folder)
             final = evaluate_controller(load_agent(model)) if model.name == "best_model.zip" else last
+            guarded = evaluate_controller(load_agent(model, guard=True))  # what the clipped wheels are worth
             rows.append({"algo": algo, "seed": seed, "steps": steps, "wall_time_s": run.wall_time_s, "load": load,
-                         "recipe": digest, "curve": curve, "final": final, "last": last, "model": model.name,
-                         "folder": str(run.folder)})  # fmt: skip
+                         "recipe": digest, "curve": curve, "final": final, "last": last, "guarded": guarded,
+                         "model": model.name, "folder": str(run.folder)})  # fmt: skip
             store.write_text(json.dumps(rows, indent=1))
     digests = {algo: _digest(algo, args) for algo in args.algos}
     selected = [

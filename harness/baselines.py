@@ -41,6 +41,7 @@ __all__ = [
     "HELD_OUT_SEEDS",
     "Run",
     "checkpoints",
+    "ended_early",
     "evaluate_controller",
     "mpc_reference",
     "plot_learning_curves",
@@ -94,14 +95,18 @@ def evaluate_controller(
         held_out: Run the held-out starts.
 
     Returns:
-        ``{"paper": {"cost", "saturated", "travel"}, "held_out": {path: {"cost": [...],
-        "saturated": [...]}}}`` (the keys that were run).
+        ``{"paper": {"cost", "saturated", "travel", "end"}, "held_out": {path: {"cost": [...],
+        "saturated": [...], "end": [...]}}}`` (the keys that were run); ``end`` is the episode's
+        :attr:`~omr_gym.rollout.Episode.end_reason` (``"off path"`` or None on these closed
+        paths): an episode that leaves the path stops accumulating cost, so its cost alone
+        would flatter it.
     """
     out: dict[str, Any] = {}
     if paper:
         env = gym.make(ENV_ID, observation=OBSERVATION)
         ep = rollout(env, agent, options={"scenario": "paper"})
-        out["paper"] = {"cost": ep.cost, "saturated": ep.metrics.saturated_steps, "travel": ep.travel}
+        out["paper"] = {"cost": ep.cost, "saturated": ep.metrics.saturated_steps, "travel": ep.travel,
+                        "end": ep.end_reason}  # fmt: skip
     if held_out:
         out["held_out"] = {}
         for path in paths:
@@ -110,6 +115,7 @@ def evaluate_controller(
             out["held_out"][path] = {
                 "cost": [e.cost for e in eps],
                 "saturated": [e.metrics.saturated_steps for e in eps],
+                "end": [e.end_reason for e in eps],
             }
     return out
 
@@ -134,7 +140,8 @@ def mpc_reference(cache: str | os.PathLike[str], horizon: int = 15) -> dict[str,
     start = time.perf_counter()
     env = gym.make(ENV_ID, observation=OBSERVATION)
     ep = rollout(env, MPCAgent.from_env(env, horizon=horizon), options={"scenario": "paper"})
-    result["paper"] = {"cost": ep.cost, "saturated": ep.metrics.saturated_steps, "travel": ep.travel}
+    result["paper"] = {"cost": ep.cost, "saturated": ep.metrics.saturated_steps, "travel": ep.travel,
+                       "end": ep.end_reason}  # fmt: skip
     result["held_out"] = {}
     for path in HELD_OUT_PATHS:
         env = gym.make(ENV_ID, path=path, observation=OBSERVATION)
@@ -143,6 +150,7 @@ def mpc_reference(cache: str | os.PathLike[str], horizon: int = 15) -> dict[str,
         result["held_out"][path] = {
             "cost": [e.cost for e in eps],
             "saturated": [e.metrics.saturated_steps for e in eps],
+            "end": [e.end_reason for e in eps],
         }
     result["constant"] = evaluate_controller(ConstantSpeedAgent(0.2))
     result["wall_time_s"] = time.perf_counter() - start
@@ -281,6 +289,17 @@ def saturated_fraction(result: Mapping[str, Any]) -> float:
     return float(sum(counts)) / (1200.0 * len(counts))
 
 
+def ended_early(result: Mapping[str, Any]) -> int:
+    """Episodes of ``result`` (paper scenario and held-out starts) that ended before their 1200 steps.
+
+    On the evaluation's closed paths the only early end is leaving the path; such an episode's
+    cost covers only the steps before, so the table's ratios are comparable only where this is 0.
+    """
+    ends = [result["paper"].get("end")] if "paper" in result else []
+    ends += [end for costs in result.get("held_out", {}).values() for end in costs.get("end", [])]
+    return sum(end is not None for end in ends)
+
+
 def _mean_std(values: Sequence[float], digits: int = 3) -> str:
     v = np.asarray(values, dtype=float)
     return f"{v.mean():.{digits}f} ± {v.std():.{digits}f}" if len(v) > 1 else f"{v.mean():.{digits}f}"
@@ -299,18 +318,19 @@ def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> st
     """
     lines = [
         "| controller | seeds | env steps | wall time / seed | paper | held-out (all 60) | eight | circle | random "
-        "| paper saturated steps | held-out saturated |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| paper saturated steps | held-out saturated | ended early |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     const = reference["constant"]
     cr = ratios(const, reference)
     lines.append(
         f"| MPC15 | - | - | - | 1.000 ({reference['paper']['cost']:.3f}) | 1.000 | 1.000 | 1.000 | 1.000 "
-        f"| {reference['paper']['saturated']} | {saturated_fraction(reference):.1%} |"
+        f"| {reference['paper']['saturated']} | {saturated_fraction(reference):.1%} | {ended_early(reference)} |"
     )
     lines.append(
         f"| constant u_ref | - | - | - | {cr['paper']:.3f} | {cr['held_out']:.3f} | {cr['eight']:.3f} "
-        f"| {cr['circle']:.3f} | {cr['random']:.3f} | {const['paper']['saturated']} | {saturated_fraction(const):.1%} |"
+        f"| {cr['circle']:.3f} | {cr['random']:.3f} | {const['paper']['saturated']} | {saturated_fraction(const):.1%} "
+        f"| {ended_early(const)} |"
     )
     for algo in sorted({row["algo"] for row in rows}):
         mine = [row for row in rows if row["algo"] == algo]
@@ -320,9 +340,10 @@ def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> st
         held = np.mean([saturated_fraction(row["final"]) for row in mine])
         steps = ", ".join(sorted({str(row["steps"]) for row in mine}))
         wall = _mean_std([row["wall_time_s"] for row in mine], digits=0) + " s"
+        early = sum(ended_early(row["final"]) for row in mine)
         lines.append(
             f"| {algo.upper()} | {len(mine)} ({', '.join(str(row['seed']) for row in mine)}) | {steps} | {wall} "
-            f"| {' | '.join(cells)} | {sat} | {held:.1%} |"
+            f"| {' | '.join(cells)} | {sat} | {held:.1%} | {early} of {61 * len(mine)} |"
         )
     return "\n".join(lines)
 
@@ -332,7 +353,9 @@ def seed_table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) 
 
     Args:
         rows: As :func:`table`, optionally with ``load``: the 1-minute load average at the end
-            of the training.
+            of the training, and ``guarded``: the final model's :func:`evaluate_controller`
+            behind the wheel-limit guard (u_R clamped to the largest feasible speed, so no
+            wheel is ever clipped).
         reference: MPC15's costs.
 
     Returns:
@@ -340,16 +363,21 @@ def seed_table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) 
     """
     lines = [
         "| algorithm | seed | env steps | wall time | load | paper | held-out (all 60) | eight | circle | random "
-        "| paper saturated steps | held-out saturated |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| paper saturated steps | held-out saturated | ended early | guarded: paper / held-out |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in sorted(rows, key=lambda r: (r["algo"], r["seed"])):
         r = ratios(row["final"], reference)
         load = f"{row['load']:.1f}" if "load" in row else "-"
         cells = " | ".join(f"{r[key]:.3f}" for key in ("paper", "held_out", "eight", "circle", "random"))
+        guarded = "-"
+        if "guarded" in row:
+            g = ratios(row["guarded"], reference)
+            guarded = f"{g['paper']:.3f} / {g['held_out']:.3f}"
         lines.append(
             f"| {row['algo'].upper()} | {row['seed']} | {row['steps']} | {row['wall_time_s']:.0f} s | {load} "
-            f"| {cells} | {row['final']['paper']['saturated']} | {saturated_fraction(row['final']):.1%} |"
+            f"| {cells} | {row['final']['paper']['saturated']} | {saturated_fraction(row['final']):.1%} "
+            f"| {ended_early(row['final'])} | {guarded} |"
         )
     return "\n".join(lines)
 

@@ -1,10 +1,10 @@
-"""harness.baselines: which model a run's table row evaluates, and the cost ratios."""
+"""harness.baselines: which model a run's table row evaluates, the cost ratios and the table's columns."""
 
 from __future__ import annotations
 
 import pytest
 
-from harness.baselines import ratios, selected_model, train_seed
+from harness.baselines import ended_early, ratios, seed_table, selected_model, table, train_seed
 
 
 def test_selected_model_is_the_validated_best_when_there_is_one(tmp_path):
@@ -25,3 +25,35 @@ def test_held_out_ratio_is_the_ratio_of_mean_costs():
 
 def test_training_seeds_are_far_from_the_held_out_reset_seeds():
     assert [train_seed(i) for i in range(3)] == [1000, 2000, 3000]
+
+
+def _result(paper_cost, eight_costs, ends=None, paper_end=None):
+    """An evaluate_controller result: the eight as given, the circle and random curves at cost 1, no early end."""
+    n = len(eight_costs)
+    held_out = {path: {"cost": [1.0] * n, "saturated": [0] * n, "end": [None] * n} for path in ("circle", "random")}
+    held_out["eight"] = {"cost": eight_costs, "saturated": [0] * n, "end": ends or [None] * n}
+    return {"paper": {"cost": paper_cost, "saturated": 3, "end": paper_end}, "held_out": held_out}
+
+
+def test_ended_early_counts_the_episodes_that_left_the_path():
+    assert ended_early(_result(1.0, [1.0, 2.0])) == 0
+    assert ended_early(_result(1.0, [1.0, 2.0, 3.0], ends=[None, "off path", "off path"])) == 2
+    assert ended_early(_result(1.0, [1.0], paper_end="off path")) == 1
+    legacy = {"paper": {"cost": 1.0}, "held_out": {"eight": {"cost": [1.0]}}}  # rows written before "end"
+    assert ended_early(legacy) == 0
+
+
+def test_tables_show_early_ends_and_the_guarded_ratios():
+    reference = _result(10.0, [2.0, 2.0])
+    reference["constant"] = _result(12.0, [3.0, 3.0])
+    row = {"algo": "ppo", "seed": 1000, "steps": 100, "wall_time_s": 5.0, "load": 1.0,
+           "final": _result(9.0, [1.0, 3.0], ends=[None, "off path"]),
+           "guarded": _result(11.0, [2.0, 4.0])}  # fmt: skip
+    per_seed = seed_table([row], reference).splitlines()[-1].split(" | ")
+    # One early end; guarded: paper 11/10, held-out (6 + 2 + 2) / (4 + 2 + 2).
+    assert per_seed[-2:] == ["1", "1.100 / 1.250 |"]
+    assert per_seed[5] == "0.900"  # the raw network's paper ratio
+    summary = table([row], reference).splitlines()[-1]
+    assert summary.endswith("| 1 of 61 |")
+    without = {k: v for k, v in row.items() if k != "guarded"}  # a row from before the guarded column
+    assert seed_table([without], reference).splitlines()[-1].endswith("| 1 | - |")
