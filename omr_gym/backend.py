@@ -8,7 +8,6 @@ prediction model).  That is what keeps the prediction and the simulation from dr
 
 from __future__ import annotations
 
-import functools
 import math
 from types import SimpleNamespace
 from typing import Any
@@ -41,7 +40,30 @@ NUMPY = SimpleNamespace(
     hypot=np.hypot,
 )
 
+
+def _maximum(a: Value, b: Value) -> Value:
+    """``max(a, b)`` exactly: ``a`` unless ``b > a`` (NaNs and signed zeros as builtin ``max``)."""
+    return b if b > a else a
+
+
+def _minimum(a: Value, b: Value) -> Value:
+    """``min(a, b)`` exactly (``a`` unless ``b < a``)."""
+    return b if b < a else a
+
+
+_FLOAT64 = np.dtype(float)
+
+
+def _stack(values: Any) -> np.ndarray:
+    """A new float64 array of the values (a dtype object, passed by position: the quickest call)."""
+    return np.array(values, _FLOAT64)
+
+
 #: Python floats: the single env's fast path (a NumPy ufunc on a 0-d array costs ~1 us).
+#: Two-argument ``max``/``min`` and ``functools.partial(np.array, dtype=float)`` are C calls,
+#: but slow ones (an argument tuple; a keyword merge): on Python 3.11 the small functions
+#: above return the same objects faster (timeit: ~30 ns against ~100 ns for ``max``, ~210 ns
+#: against ~400 ns for the array of three floats).
 MATH = SimpleNamespace(
     name="math",
     sin=math.sin,
@@ -53,9 +75,9 @@ MATH = SimpleNamespace(
     floor=math.floor,
     ceil=math.ceil,
     where=lambda cond, a, b: a if cond else b,
-    maximum=max,
-    minimum=min,
-    stack=functools.partial(np.array, dtype=float),  # a C-level call: no Python frame per step
+    maximum=_maximum,
+    minimum=_minimum,
+    stack=_stack,
     hypot=math.hypot,
 )
 
@@ -87,6 +109,10 @@ def casadi_ops() -> SimpleNamespace:
     return _CASADI
 
 
+_PI = np.pi
+_TWO_PI = 2.0 * np.pi  # the same float as the product written out, computed once
+
+
 def wrap_angle(angle: Value, xp: Namespace = NUMPY) -> Value:
     """Wrap an angle in rad into (-pi, pi] (paper Eq. 7 uses the wrapped theta_e)."""
-    return angle - 2.0 * np.pi * xp.ceil((angle - np.pi) / (2.0 * np.pi))
+    return angle - _TWO_PI * xp.ceil((angle - _PI) / _TWO_PI)

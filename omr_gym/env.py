@@ -161,6 +161,7 @@ class OMRPathFollowEnv(gym.Env):
         self._ev: LawEvaluation | None = None
         self._u_feasible = math.inf
         self._unit_actions = self.config.action_scale is ActionScale.UNIT
+        self._u_max = self.config.u_max
         self._standstill = 0  # consecutive steps with u_R = 0 (physical actions)
         # The perturbed plant (docs/robustness.md); None in the nominal preset.
         plant = self.config.plant
@@ -177,10 +178,10 @@ class OMRPathFollowEnv(gym.Env):
 
     # ------------------------------------------------------------------ helpers
     def _evaluate(self, state: tuple[float, float, float, float]) -> LawEvaluation:
-        cfg = self.config
+        robot = self.config.robot
         x, y, theta, s = self._state = state
-        self._ev = ev = evaluate_law(x, y, theta, s, self.path, cfg.robot, cfg.gains, MATH)
-        self._u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max, MATH)
+        self._ev = ev = evaluate_law(x, y, theta, s, self.path, robot, self.config.gains, MATH)
+        self._u_feasible = max_feasible_speed(ev.law, robot.q_max, MATH)
         return ev
 
     def _observation(self, ev: LawEvaluation, theta: float, s: float) -> np.ndarray:
@@ -211,7 +212,7 @@ class OMRPathFollowEnv(gym.Env):
             return self._reset_plant(state), self._perturbed_info(at_reset=True)
         ev = self._evaluate(state)
         info = state_info(x, y, theta, s, ev, self._u_feasible, MATH)
-        info[TRUTH_KEY] = self._nominal_truth(info, None)
+        info[TRUTH_KEY] = self._nominal_truth(info, np.zeros(3), np.zeros(3), False)  # nothing has moved yet
         info["path"] = self.path
         if self.render_mode == "human":
             self.render()
@@ -225,40 +226,41 @@ class OMRPathFollowEnv(gym.Env):
         if self._plant is not None:
             return self._perturbed_step(u_R)
         cfg, ev = self.config, self._ev
+        robot = cfg.robot
         x, y, theta, s = self._state
         cost = stage_cost(cfg, ev, u_R, MATH)
         # Every strategy leaves feasible wheel speeds unchanged (tested), so the saturation
         # function is only called when a wheel is over the limit (exactly: ``saturated``
         # allows 1e-9 of round-off for counting, the applied speeds allow none).
         law = ev.law
-        over = max(abs(law.q1), abs(law.q2), abs(law.q3)) * u_R > cfg.robot.q_max
-        moved = advance(
-            x, y, theta, s, u_R, law, cfg.robot, cfg.dt, cfg.integrator, self._saturate if over else None, MATH
-        )
+        over = max(abs(law.q1), abs(law.q2), abs(law.q3)) * u_R > robot.q_max
+        moved = advance(x, y, theta, s, u_R, law, robot, cfg.dt, cfg.integrator, self._saturate if over else None, MATH)
         nx, ny, nth, ns = float(moved[0]), float(moved[1]), float(moved[2]), float(moved[3])
         new = self._evaluate((nx, ny, nth, ns))
         off_path, path_end = episode_end(cfg, self.path, new, ns, MATH)
         info = state_info(nx, ny, nth, ns, new, self._u_feasible, MATH)
         step = step_info(u_R, ev, moved, cost, MATH)
-        info[TRUTH_KEY] = self._nominal_truth(info, step)
+        info[TRUTH_KEY] = self._nominal_truth(info, step["wheel_speeds_applied"], step["body_velocity"], cost.saturated)
         info.update(step)
-        info["off_path"], info["path_end"] = off_path, path_end
+        info["off_path"] = off_path
+        info["path_end"] = path_end
         if self.render_mode == "human":
             self.render()
-        reward = -(cost.tracking + cost.speed + cost.wheel)
-        return self._observation(new, nth, ns), float(reward), bool(off_path or path_end), False, info
+        obs = observe(cfg, self.path, new, nth, ns, self._u_feasible, self._obs_low, self._obs_high, MATH)
+        return obs, float(-(cost.tracking + cost.speed + cost.wheel)), bool(off_path or path_end), False, info
 
     def _saturate(self, q: np.ndarray) -> np.ndarray:
         cfg = self.config
         return saturate(q, cfg.saturation, cfg.robot, cfg.priority_share)
 
-    def _nominal_truth(self, info: dict[str, Any], step: dict[str, Any] | None) -> dict[str, Any]:
+    def _nominal_truth(
+        self, info: dict[str, Any], applied: np.ndarray, body: np.ndarray, saturated: Any
+    ) -> dict[str, Any]:
         """``info["truth"]`` of the nominal preset: the measured keys are the true ones.
 
-        A dict literal of the objects already in ``info`` (this runs at every nominal step).
+        A dict literal of the objects already in ``info`` and the step's applied wheel
+        speeds, body velocity and ``saturated`` (this runs at every nominal step).
         """
-        moved = _at_rest() if step is None else step
-        applied = moved["wheel_speeds_applied"]
         robot = self.config.robot
         return {
             "pose": info["pose"],
@@ -269,8 +271,8 @@ class OMRPathFollowEnv(gym.Env):
             "wheel_speeds_applied": applied,
             "wheel_speeds_motor": applied,
             "wheel_speeds_effective": applied,
-            "body_velocity": moved["body_velocity"],
-            "saturated": moved["saturated"],
+            "body_velocity": body,
+            "saturated": saturated,
         }
 
     # ------------------------------------------------------------------ the perturbed plant
@@ -371,9 +373,13 @@ class OMRPathFollowEnv(gym.Env):
             value = _scalar_action(action)
         if not math.isfinite(value):
             raise ValueError(f"action must be finite, got {value!r}")
+        # Clipped to the action space: min(max(value, low), high), written out.
         if self._unit_actions:
-            return float(speed_from_action(self.config, min(max(value, -1.0), 1.0)))
-        u_R = min(max(value, 0.0), self.config.u_max)
+            value = -1.0 if -1.0 > value else value
+            return float(speed_from_action(self.config, 1.0 if 1.0 < value else value))
+        u_max = self._u_max
+        value = 0.0 if 0.0 > value else value
+        u_R = u_max if u_max < value else value
         self._standstill = self._standstill + 1 if u_R == 0.0 else 0
         if self._standstill == STANDSTILL_STEPS:
             warn_standstill()

@@ -114,8 +114,13 @@ def observe(
         ]
     if xp.name == "math":
         if history is not None:
-            obs += list(history)
-        return np.array([min(max(o, lo), hi) for o, lo, hi in zip(obs, low, high, strict=True)], dtype=np.float32)
+            obs += history
+        if len(obs) != len(low) or len(low) != len(high):
+            raise ValueError(f"{len(obs)} observation values for bounds of length {len(low)} and {len(high)}")
+        # min(max(o, lo), hi) written out: the same floats (NaN passes through) without the
+        # builtin calls, and zip's strict check done once above.
+        clipped = [h if h < (m := lo if lo > o else o) else m for o, lo, h in zip(obs, low, high, strict=False)]
+        return np.array(clipped, np.float32)
     values = np.stack(obs, axis=-1)
     if history is not None and np.shape(history)[-1]:
         values = np.concatenate([values, history], axis=-1)

@@ -342,11 +342,14 @@ class _FourierMap:
         if xp.name == "math":
             if self._value_list is None:
                 self._build_lists()
+            values, slopes = self._value_list, self._slope_list
             u = s / self._h
-            i = min(int(u), self._size - 1)
+            i = int(u)
+            if i >= self._size:  # min(int(u), size - 1): s = L exactly, or round-off above it
+                i = self._size - 1
             tau = u - i
-            v0, v1 = self._value_list[i], self._value_list[i + 1]
-            m0, m1 = self._slope_list[i], self._slope_list[i + 1]
+            v0, v1 = values[i], values[i + 1]
+            m0, m1 = slopes[i], slopes[i + 1]
         else:
             values, slopes = self.table
             u = np.asarray(s, dtype=float) / self._h
@@ -403,9 +406,10 @@ class Path(ABC):
 
     def wrap(self, s, xp=NUMPY):
         """Arc length used for look-ups: modulo the length on a loop, clamped on an open path."""
+        length = self.length  # a property: looked up once
         if self.closed:
-            return s - self.length * xp.floor(s / self.length)
-        return xp.minimum(xp.maximum(s, 0.0), self.length)
+            return s - length * xp.floor(s / length)
+        return xp.minimum(xp.maximum(s, 0.0), length)
 
     def frame(self, s, xp=NUMPY) -> PathFrame:
         """The reference frame at arc length s (any shape; NumPy or CasADi)."""
