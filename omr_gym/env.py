@@ -239,9 +239,9 @@ class OMRPathFollowEnv(gym.Env):
         new = self._evaluate((nx, ny, nth, ns))
         off_path, path_end = episode_end(cfg, self.path, new, ns, MATH)
         info = state_info(nx, ny, nth, ns, new, self._u_feasible, MATH)
-        step = step_info(u_R, ev, moved, cost, MATH)
-        info[TRUTH_KEY] = self._nominal_truth(info, step["wheel_speeds_applied"], step["body_velocity"], cost.saturated)
-        info.update(step)
+        info[TRUTH_KEY] = None  # its place in the key order; the dict is built from the step's arrays
+        step_info(u_R, ev, moved, cost, MATH, into=info)
+        info[TRUTH_KEY] = self._nominal_truth(info, info["wheel_speeds_applied"], info["body_velocity"], cost.saturated)
         info["off_path"] = off_path
         info["path_end"] = path_end
         if self.render_mode == "human":

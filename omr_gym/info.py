@@ -123,27 +123,35 @@ def state_info(
     }
 
 
-def step_info(u_R: Value, ev: LawEvaluation, step: Advance, cost: StageCost, xp: Namespace = NUMPY) -> dict[str, Any]:
+def step_info(
+    u_R: Value,
+    ev: LawEvaluation,
+    step: Advance,
+    cost: StageCost,
+    xp: Namespace = NUMPY,
+    into: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The ``"step"`` keys of a step, except the episode-end keys.
 
     The step has forward velocity u_R from the state where ``ev`` was evaluated, moves as
     ``step`` and costs ``cost``; ``off_path`` and ``path_end`` (:class:`EpisodeEnd`) are
-    known only at the next state.
+    known only at the next state.  ``into``: a dict to add the keys to, in order, and return
+    (the single env's info: no second dict to copy from); None for a new dict.
     """
     commanded, applied, body = step[4:]  # unpacked: cheaper than three named look-ups per step
     u, v, _ = body
-    return {
-        "wheel_speeds_commanded": xp.stack(commanded),
-        "wheel_speeds_applied": xp.stack(applied),
-        "body_velocity": xp.stack(body),
-        "saturated": cost.saturated,
-        "speed": xp.hypot(u, v),
-        "virtual_vehicle_speed": ev.law.k_s * u_R,
-        "action": u_R,
-        "cost_tracking": cost.tracking,
-        "cost_speed": cost.speed,
-        "cost_wheel": cost.wheel,
-    }
+    keys: dict[str, Any] = {} if into is None else into
+    keys["wheel_speeds_commanded"] = xp.stack(commanded)
+    keys["wheel_speeds_applied"] = xp.stack(applied)
+    keys["body_velocity"] = xp.stack(body)
+    keys["saturated"] = cost.saturated
+    keys["speed"] = xp.hypot(u, v)
+    keys["virtual_vehicle_speed"] = ev.law.k_s * u_R
+    keys["action"] = u_R
+    keys["cost_tracking"] = cost.tracking
+    keys["cost_speed"] = cost.speed
+    keys["cost_wheel"] = cost.wheel
+    return keys
 
 
 def truth_info(xp: Namespace = NUMPY, **values: Any) -> Any:

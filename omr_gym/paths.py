@@ -337,9 +337,7 @@ class _FourierMap:
 
         The series on CasADi symbols, the Hermite table on floats and NumPy arrays.
         """
-        if xp.name == "casadi":
-            return self.series(s, xp)
-        if xp.name == "math":
+        if xp.name == "math":  # first: the single env's look-up at every step
             if self._value_list is None:
                 self._build_lists()
             values, slopes = self._value_list, self._slope_list
@@ -350,6 +348,8 @@ class _FourierMap:
             tau = u - i
             v0, v1 = values[i], values[i + 1]
             m0, m1 = slopes[i], slopes[i + 1]
+        elif xp.name == "casadi":
+            return self.series(s, xp)
         else:
             values, slopes = self.table
             u = np.asarray(s, dtype=float) / self._h

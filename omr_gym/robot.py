@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -42,6 +43,11 @@ class RobotParams:
         object.__setattr__(self, "wheel_angle", angle)
         if not 0 < angle < math.pi / 2:
             raise ValueError(f"RobotParams.wheel_angle must lie in (0, pi/2) rad, got {self.wheel_angle!r}")
+
+    @functools.cached_property
+    def _wheel_terms(self) -> tuple[float, float, float]:
+        """(cos delta, sin delta, L_w): the constants of Eq. 4 and Eq. 6, computed once per robot."""
+        return math.cos(self.wheel_angle), math.sin(self.wheel_angle), self.wheel_distance
 
     @property
     def max_rotational_speed(self) -> float:
@@ -87,13 +93,13 @@ def wheel_speeds(u: Value, v: Value, omega: Value, params: RobotParams) -> tuple
 
     Works on floats, NumPy arrays (any shape) and CasADi symbols alike.
     """
-    c, s, L = math.cos(params.wheel_angle), math.sin(params.wheel_angle), params.wheel_distance
+    c, s, L = params._wheel_terms
     return (c * u + s * v + L * omega, -c * u + s * v + L * omega, -v + L * omega)
 
 
 def body_from_wheels(q1: Value, q2: Value, q3: Value, params: RobotParams) -> tuple[Value, Value, Value]:
     """Eq. 6 without the rotation, component-wise: body velocities (u, v, omega) = P(0) q."""
-    c, s, L = math.cos(params.wheel_angle), math.sin(params.wheel_angle), params.wheel_distance
+    c, s, L = params._wheel_terms
     u = (q1 - q2) / (2.0 * c)
     v = (q1 + q2 - 2.0 * q3) / (2.0 * (1.0 + s))
     omega = (q3 + v) / L

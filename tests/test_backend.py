@@ -1,13 +1,17 @@
-"""The float namespace's fast helpers return exactly what the builtins they replace return."""
+"""The float fast paths return exactly what the code they replace returned."""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import itertools
 import math
+import pickle
 
 import numpy as np
 
 from omr_gym.backend import MATH, NUMPY, wrap_angle
+from omr_gym.robot import RobotParams, body_from_wheels, wheel_speeds
 
 EDGE = (0.0, -0.0, 1.0, -1.0, 0.3, 1e-300, math.inf, -math.inf, math.nan, np.float64(0.3), np.float64(-0.0), 2)
 
@@ -38,3 +42,20 @@ def test_wrap_angle_is_the_same_float_on_every_backend() -> None:
     expected = angles - 2.0 * np.pi * np.ceil((angles - np.pi) / (2.0 * np.pi))  # the formula written out
     assert wrap_angle(angles, NUMPY).tobytes() == expected.tobytes()
     assert [wrap_angle(float(a), MATH) for a in angles] == expected.tolist()
+
+
+def test_robot_wheel_terms_are_computed_once_and_survive_copies() -> None:
+    robot = RobotParams(wheel_angle=0.4)
+    c, s, L = math.cos(0.4), math.sin(0.4), 0.2
+    assert robot._wheel_terms == (c, s, L)
+    assert wheel_speeds(0.1, 0.2, 0.3, robot) == (
+        c * 0.1 + s * 0.2 + L * 0.3,
+        -c * 0.1 + s * 0.2 + L * 0.3,
+        -0.2 + L * 0.3,
+    )
+    assert body_from_wheels(0.1, 0.2, 0.3, robot)[0] == (0.1 - 0.2) / (2.0 * c)
+    for other in (pickle.loads(pickle.dumps(robot)), copy.deepcopy(robot)):
+        assert other == robot and hash(other) == hash(robot) and other._wheel_terms == robot._wheel_terms
+    moved = dataclasses.replace(robot, wheel_angle=0.5)  # a new robot computes its own terms
+    assert moved._wheel_terms[0] == math.cos(0.5)
+    assert dataclasses.asdict(robot) == {"wheel_distance": 0.2, "wheel_angle": 0.4, "q_max": 0.3}
