@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MATH", "NUMPY", "Namespace", "Value", "casadi_ops", "wrap_angle"]
+__all__ = ["MATH", "NUMPY", "Namespace", "Value", "casadi_ops", "new_named", "wrap_angle"]
 
 #: One of :data:`NUMPY`, :data:`MATH` or :func:`casadi_ops`: the operations the maths is written against.
 Namespace = SimpleNamespace
@@ -108,6 +108,12 @@ def casadi_ops() -> SimpleNamespace:
         )
     return _CASADI
 
+
+#: ``new_named(Cls, (a, b, ...))`` is ``Cls(a, b, ...)`` for a NamedTuple ``Cls`` at half the
+#: cost (~110 ns against ~230 ns: it skips the class's generated Python ``__new__``).  It does
+#: not count the values, so the named results built at every step use it with every field
+#: listed in order (tests/test_backend.py checks their lengths).
+new_named = tuple.__new__
 
 _PI = np.pi
 _TWO_PI = 2.0 * np.pi  # the same float as the product written out, computed once

@@ -8,7 +8,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from omr_gym.backend import NUMPY, Namespace, Value
+from omr_gym.backend import NUMPY, Namespace, Value, new_named
 from omr_gym.config import EnvConfig
 from omr_gym.dynamics import LawEvaluation
 from omr_gym.info import EpisodeEnd
@@ -137,4 +137,4 @@ def episode_end(config: EnvConfig, path: Path, ev: LawEvaluation, s: Value, xp: 
     near = xp.sqrt(ev.x_e * ev.x_e + ev.y_e * ev.y_e) <= config.max_distance
     off_path = xp.where(near, False, True)
     at_end = (s >= path.length) & (not path.closed)
-    return EpisodeEnd(off_path, at_end)
+    return new_named(EpisodeEnd, (off_path, at_end))

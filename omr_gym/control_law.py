@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from omr_gym.backend import NUMPY, Namespace, Value, wrap_angle
+from omr_gym.backend import NUMPY, Namespace, Value, new_named, wrap_angle
 from omr_gym.paths import PathFrame
 from omr_gym.robot import RobotParams, wheel_speeds
 from omr_gym.validation import finite_float, positive_float
@@ -98,7 +98,7 @@ def control_law(
     heading = frame.phi - sigma - theta  # phi - theta, with phi = phi_d - sigma (Eq. 9)
     u, v = xp.cos(heading), xp.sin(heading)
     q1, q2, q3 = wheel_speeds(u, v, omega, robot)
-    return LawOutput(k_s, u, v, omega, q1, q2, q3)
+    return new_named(LawOutput, (k_s, u, v, omega, q1, q2, q3))
 
 
 def max_feasible_speed(law: LawOutput, q_max: float, xp: Namespace = NUMPY) -> Value:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from omr_gym.backend import NUMPY, Namespace, Value
+from omr_gym.backend import NUMPY, Namespace, Value, new_named
 from omr_gym.config import EnvConfig
 from omr_gym.dynamics import LawEvaluation
 
@@ -50,7 +50,7 @@ def stage_cost(config: EnvConfig, ev: LawEvaluation, u_R: Value, xp: Namespace =
     peak = xp.maximum(xp.maximum(xp.abs(law.q1), xp.abs(law.q2)), xp.abs(law.q3)) * u_R
     saturated = peak > q_max * (1.0 + SATURATION_TOLERANCE)
     if xp.name == "math" and not (config.wheel_penalty and saturated):
-        return StageCost(tracking, speed, 0.0, saturated)
+        return new_named(StageCost, (tracking, speed, 0.0, saturated))
     e1, e2, e3 = (xp.maximum(xp.abs(q * u_R) - q_max, 0.0) for q in (law.q1, law.q2, law.q3))
     wheel = config.wheel_penalty * (e1 * e1 + e2 * e2 + e3 * e3)
     return StageCost(tracking, speed, wheel, saturated)

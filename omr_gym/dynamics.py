@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from omr_gym.backend import NUMPY, Namespace, Value
+from omr_gym.backend import NUMPY, Namespace, Value, new_named
 from omr_gym.choices import Choice
 from omr_gym.control_law import ControlGains, LawOutput, control_law, tracking_errors
 from omr_gym.paths import Path, PathFrame
@@ -130,7 +130,8 @@ def evaluate_law(
     """
     frame = path.frame(s, xp)
     x_e, y_e, theta_e = tracking_errors(x, y, theta, frame, xp)
-    return LawEvaluation(frame, x_e, y_e, theta_e, control_law(x_e, y_e, theta_e, theta, frame, gains, robot, xp))
+    law = control_law(x_e, y_e, theta_e, theta, frame, gains, robot, xp)
+    return new_named(LawEvaluation, (frame, x_e, y_e, theta_e, law))
 
 
 def advance(
@@ -174,7 +175,7 @@ def advance(
         applied = (q[..., 0], q[..., 1], q[..., 2])
     body = body_from_wheels(*applied, robot)
     nx, ny, ntheta = integrate(x, y, theta, body, dt, integrator, xp)
-    return Advance(nx, ny, ntheta, s + dt * law.k_s * u_R, commanded, applied, body)
+    return new_named(Advance, (nx, ny, ntheta, s + dt * law.k_s * u_R, commanded, applied, body))
 
 
 def integrate(

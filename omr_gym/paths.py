@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from omr_gym.backend import NUMPY
+from omr_gym.backend import NUMPY, new_named
 
 __all__ = [
     "Circle",
@@ -419,7 +419,7 @@ class Path(ABC):
         speed_sq = dx * dx + dy * dy
         kappa = (dx * ddy - dy * ddx) / (speed_sq * xp.sqrt(speed_sq))
         theta_d, dtheta_d = self.orientation(sw, phi, kappa, xp)
-        return PathFrame(x, y, phi, kappa, theta_d, dtheta_d)
+        return new_named(PathFrame, (x, y, phi, kappa, theta_d, dtheta_d))
 
     def position(self, s) -> np.ndarray:
         """Points (..., 2) on the path at arc lengths s, in m."""

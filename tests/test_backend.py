@@ -8,9 +8,17 @@ import itertools
 import math
 import pickle
 
+import casadi
 import numpy as np
 
-from omr_gym.backend import MATH, NUMPY, wrap_angle
+from omr_gym.backend import MATH, NUMPY, casadi_ops, wrap_angle
+from omr_gym.closed_loop import episode_end
+from omr_gym.config import make_config
+from omr_gym.control_law import ControlGains, LawOutput
+from omr_gym.cost import StageCost, stage_cost
+from omr_gym.dynamics import Advance, LawEvaluation, advance, evaluate_law
+from omr_gym.info import EpisodeEnd
+from omr_gym.paths import PathFrame, make_path
 from omr_gym.robot import RobotParams, body_from_wheels, wheel_speeds
 
 EDGE = (0.0, -0.0, 1.0, -1.0, 0.3, 1e-300, math.inf, -math.inf, math.nan, np.float64(0.3), np.float64(-0.0), 2)
@@ -59,3 +67,18 @@ def test_robot_wheel_terms_are_computed_once_and_survive_copies() -> None:
     moved = dataclasses.replace(robot, wheel_angle=0.5)  # a new robot computes its own terms
     assert moved._wheel_terms[0] == math.cos(0.5)
     assert dataclasses.asdict(robot) == {"wheel_distance": 0.2, "wheel_angle": 0.4, "q_max": 0.3}
+
+
+def test_named_results_have_every_field_on_every_backend() -> None:
+    config, path, robot = make_config(wheel_penalty=1.0), make_path("eight"), RobotParams()
+    ca = casadi_ops()
+    for xp, value in ((MATH, 0.3), (NUMPY, np.full(4, 0.3)), (ca, casadi.SX.sym("v"))):
+        ev = evaluate_law(value, value, value, value, path, robot, ControlGains(), xp)
+        moved = advance(value, value, value, value, value, ev.law, robot, 0.05, xp=xp)
+        results = [ev, ev.frame, ev.law, moved, stage_cost(config, ev, 10.0 * value, xp)]
+        if xp is not ca:
+            results.append(episode_end(config, path, ev, value, xp))
+        for result in results:
+            assert type(result) in (LawEvaluation, PathFrame, LawOutput, Advance, StageCost, EpisodeEnd)
+            assert len(result) == len(type(result)._fields)
+            assert result == type(result)(*result)  # the class's own constructor gives the same tuple
