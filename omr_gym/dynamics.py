@@ -52,6 +52,9 @@ class Integrator(Choice):
     EXACT = "exact"  # exact integration of the held body velocity
 
 
+_EULER = Integrator.EULER  # a module name: an enum class attribute costs ~50 ns more per step
+
+
 class Advance(NamedTuple):
     """One step of the robot and the virtual vehicle (:func:`advance`).
 
@@ -193,7 +196,7 @@ def integrate(
         xp: the backend namespace.
     """
     u, v, omega = body
-    if integrator == Integrator.EULER:
+    if integrator == _EULER:
         heading, factor = theta, dt
     else:
         heading, factor = theta + 0.5 * dt * omega, dt * _sinc(0.5 * dt * omega, xp)

@@ -332,8 +332,8 @@ class _FourierMap:
         value, slope = self.table
         self._value_list, self._slope_list = value.tolist(), slope.tolist()
 
-    def __call__(self, s, xp=NUMPY):
-        """The parameter t(s) at wrapped arc length s in [0, L].
+    def at(self, s, xp=NUMPY):
+        """The parameter t(s) at wrapped arc length s in [0, L] (also ``self(s, xp)``).
 
         The series on CasADi symbols, the Hermite table on floats and NumPy arrays.
         """
@@ -365,6 +365,8 @@ class _FourierMap:
             + v1 * (3.0 * tau2 - 2.0 * tau3)
             + m1 * (tau3 - tau2)
         )
+
+    __call__ = at
 
 
 # --------------------------------------------------------------------------------------
@@ -497,7 +499,7 @@ class _ClosedAnalyticPath(Path):
         return self._map.length
 
     def parameter(self, s, xp=NUMPY):
-        return self._map(s, xp)
+        return self._map.at(s, xp)  # a method call: cheaper than calling the object
 
     def _abs_curvature(self, t: np.ndarray) -> np.ndarray:
         _, _, dx, dy, ddx, ddy = self.curve(t)
