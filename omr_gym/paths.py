@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from omr_gym.backend import NUMPY
+from omr_gym.backend import NUMPY, new_named
 
 __all__ = [
     "Circle",
@@ -332,21 +332,24 @@ class _FourierMap:
         value, slope = self.table
         self._value_list, self._slope_list = value.tolist(), slope.tolist()
 
-    def __call__(self, s, xp=NUMPY):
-        """The parameter t(s) at wrapped arc length s in [0, L].
+    def at(self, s, xp=NUMPY):
+        """The parameter t(s) at wrapped arc length s in [0, L] (also ``self(s, xp)``).
 
         The series on CasADi symbols, the Hermite table on floats and NumPy arrays.
         """
-        if xp.name == "casadi":
-            return self.series(s, xp)
-        if xp.name == "math":
+        if xp.name == "math":  # first: the single env's look-up at every step
             if self._value_list is None:
                 self._build_lists()
+            values, slopes = self._value_list, self._slope_list
             u = s / self._h
-            i = min(int(u), self._size - 1)
+            i = int(u)
+            if i >= self._size:  # min(int(u), size - 1): s = L exactly, or round-off above it
+                i = self._size - 1
             tau = u - i
-            v0, v1 = self._value_list[i], self._value_list[i + 1]
-            m0, m1 = self._slope_list[i], self._slope_list[i + 1]
+            v0, v1 = values[i], values[i + 1]
+            m0, m1 = slopes[i], slopes[i + 1]
+        elif xp.name == "casadi":
+            return self.series(s, xp)
         else:
             values, slopes = self.table
             u = np.asarray(s, dtype=float) / self._h
@@ -362,6 +365,8 @@ class _FourierMap:
             + v1 * (3.0 * tau2 - 2.0 * tau3)
             + m1 * (tau3 - tau2)
         )
+
+    __call__ = at
 
 
 # --------------------------------------------------------------------------------------
@@ -403,9 +408,10 @@ class Path(ABC):
 
     def wrap(self, s, xp=NUMPY):
         """Arc length used for look-ups: modulo the length on a loop, clamped on an open path."""
+        length = self.length  # a property: looked up once
         if self.closed:
-            return s - self.length * xp.floor(s / self.length)
-        return xp.minimum(xp.maximum(s, 0.0), self.length)
+            return s - length * xp.floor(s / length)
+        return xp.minimum(xp.maximum(s, 0.0), length)
 
     def frame(self, s, xp=NUMPY) -> PathFrame:
         """The reference frame at arc length s (any shape; NumPy or CasADi)."""
@@ -415,7 +421,7 @@ class Path(ABC):
         speed_sq = dx * dx + dy * dy
         kappa = (dx * ddy - dy * ddx) / (speed_sq * xp.sqrt(speed_sq))
         theta_d, dtheta_d = self.orientation(sw, phi, kappa, xp)
-        return PathFrame(x, y, phi, kappa, theta_d, dtheta_d)
+        return new_named(PathFrame, (x, y, phi, kappa, theta_d, dtheta_d))
 
     def position(self, s) -> np.ndarray:
         """Points (..., 2) on the path at arc lengths s, in m."""
@@ -493,7 +499,7 @@ class _ClosedAnalyticPath(Path):
         return self._map.length
 
     def parameter(self, s, xp=NUMPY):
-        return self._map(s, xp)
+        return self._map.at(s, xp)  # a method call: cheaper than calling the object
 
     def _abs_curvature(self, t: np.ndarray) -> np.ndarray:
         _, _, dx, dy, ddx, ddy = self.curve(t)
