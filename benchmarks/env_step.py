@@ -4,8 +4,8 @@
 
 Each repeat times ``--steps`` steps of each env back to back (interleaved, so both see the
 same machine load); the figures are medians over repeats and the ratio is the median of the
-per-repeat ratios.  Floor (issue: the paper preset runs at least half as many steps per
-second as Pendulum-v1): ratio >= 0.5.
+per-repeat ratios.  The project's floor: the paper preset runs at least half as many steps
+per second as Pendulum-v1 (ratio >= 0.5).
 """
 
 from __future__ import annotations
