@@ -172,7 +172,8 @@ def test_vector_envs_of_the_policy_s_own_env_pass_check_env_and_rescaled_actions
     with pytest.raises(ValueError, match="CommandHistory has design=False"):
         agent.check_env(DummyVecEnv([lambda: _history_env(4, perturbation="realistic")] * 2))
     with pytest.raises(ValueError, match="rescaled the env's action space"):
-        agent.check_env(gym.wrappers.RescaleAction(agent.make_env(perturbation="realistic"), -1.0, 1.0))
+        unit = np.float32(-1.0), np.float32(1.0)  # float32 bounds, as the action space's dtype
+        agent.check_env(gym.wrappers.RescaleAction(agent.make_env(perturbation="realistic"), *unit))
 
 
 def test_a_plain_zip_whose_size_fits_both_readings_must_say_which(design_zip, tmp_path):
