@@ -315,7 +315,7 @@ class TrainOptions:
         metadata=_doc("initial Adam learning rate of the supervised fit (cosine decay to 0)", positive_float),
     )
     label_margin: float = field(
-        default=0.01,
+        default=0.005,
         metadata=_doc(
             "BC/DAgger labels min(expert u_R, (1 - label_margin) * largest feasible u_R): the fit's error "
             "then lands inside the wheel limit where the expert rides it (0: the expert's own u_R)",
