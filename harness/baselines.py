@@ -42,6 +42,7 @@ __all__ = [
     "Run",
     "checkpoints",
     "ended_early",
+    "episodes",
     "evaluate_controller",
     "mpc_reference",
     "plot_learning_curves",
@@ -300,6 +301,12 @@ def ended_early(result: Mapping[str, Any]) -> int:
     return sum(end is not None for end in ends)
 
 
+def episodes(result: Mapping[str, Any]) -> int:
+    """Episodes in ``result``: the paper scenario's (if run) and every held-out start's."""
+    held_out = result.get("held_out", {}).values()
+    return int("paper" in result) + sum(len(costs["cost"]) for costs in held_out)
+
+
 def _mean_std(values: Sequence[float], digits: int = 3) -> str:
     v = np.asarray(values, dtype=float)
     return f"{v.mean():.{digits}f} ± {v.std():.{digits}f}" if len(v) > 1 else f"{v.mean():.{digits}f}"
@@ -341,9 +348,10 @@ def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> st
         steps = ", ".join(sorted({str(row["steps"]) for row in mine}))
         wall = _mean_std([row["wall_time_s"] for row in mine], digits=0) + " s"
         early = sum(ended_early(row["final"]) for row in mine)
+        total = sum(episodes(row["final"]) for row in mine)
         lines.append(
             f"| {algo.upper()} | {len(mine)} ({', '.join(str(row['seed']) for row in mine)}) | {steps} | {wall} "
-            f"| {' | '.join(cells)} | {sat} | {held:.1%} | {early} of {61 * len(mine)} |"
+            f"| {' | '.join(cells)} | {sat} | {held:.1%} | {early} of {total} |"
         )
     return "\n".join(lines)
 

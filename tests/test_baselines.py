@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from harness.baselines import ended_early, ratios, seed_table, selected_model, table, train_seed
+from harness.baselines import ended_early, episodes, ratios, seed_table, selected_model, table, train_seed
 
 
 def test_selected_model_is_the_validated_best_when_there_is_one(tmp_path):
@@ -54,6 +54,7 @@ def test_tables_show_early_ends_and_the_guarded_ratios():
     assert per_seed[-2:] == ["1", "1.100 / 1.250 |"]
     assert per_seed[5] == "0.900"  # the raw network's paper ratio
     summary = table([row], reference).splitlines()[-1]
-    assert summary.endswith("| 1 of 61 |")
+    assert episodes(row["final"]) == 7  # the paper scenario and 2 starts on each of 3 paths
+    assert summary.endswith("| 1 of 7 |")
     without = {k: v for k, v in row.items() if k != "guarded"}  # a row from before the guarded column
     assert seed_table([without], reference).splitlines()[-1].endswith("| 1 | - |")
