@@ -7,7 +7,9 @@
 # every reset (random curves alone turn left almost everywhere and never as tightly as the
 # eight, where the policies trained on them parked); training episodes end after 300 steps
 # (truncated: the critic bootstraps), so a budget holds four times as many start transients.
-# 4 sub-envs, 2 gradient steps per vector step (one per 2 env steps), learning rate 3e-4.
+# 4 sub-envs, 2 gradient steps per vector step (one per 2 env steps), learning rate 3e-4,
+# 256-256 networks (with 64-64 the deterministic policy parked on a few held-out starts:
+# held-out 1.15-1.46x MPC15 against 0.97-1.06x, for about twice the wall time).
 # Only the reward is normalised (the stage costs are of order 1e-3): the observation is
 # bounded and of order one, so the zip alone is the policy. docs/baselines.md: what it reaches.
 OMRPathFollow-v0:
@@ -29,4 +31,4 @@ OMRPathFollow-v0:
   gradient_steps: 2
   ent_coef: auto
   normalize: "{'norm_obs': False, 'norm_reward': True}"
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[256, 256])"
