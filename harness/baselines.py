@@ -106,19 +106,28 @@ def evaluate_controller(
     if paper:
         env = gym.make(ENV_ID, observation=OBSERVATION)
         ep = rollout(env, agent, options={"scenario": "paper"})
-        out["paper"] = {"cost": ep.cost, "saturated": ep.metrics.saturated_steps, "travel": ep.travel,
-                        "end": ep.end_reason}  # fmt: skip
+        out["paper"] = _paper_record(ep)
     if held_out:
         out["held_out"] = {}
         for path in paths:
             env = gym.make(ENV_ID, path=path, observation=OBSERVATION)
             eps = [rollout(env, agent, seed=seed) for seed in seeds]
-            out["held_out"][path] = {
-                "cost": [e.cost for e in eps],
-                "saturated": [e.metrics.saturated_steps for e in eps],
-                "end": [e.end_reason for e in eps],
-            }
+            out["held_out"][path] = _held_out_record(eps)
     return out
+
+
+def _paper_record(ep: Any) -> dict[str, Any]:
+    """What the table keeps of the paper-scenario episode (an :class:`omr_gym.rollout.Episode`)."""
+    return {"cost": ep.cost, "saturated": ep.metrics.saturated_steps, "travel": ep.travel, "end": ep.end_reason}
+
+
+def _held_out_record(eps: Sequence[Any]) -> dict[str, list[Any]]:
+    """What the table keeps of one path's held-out episodes, in seed order."""
+    return {
+        "cost": [e.cost for e in eps],
+        "saturated": [e.metrics.saturated_steps for e in eps],
+        "end": [e.end_reason for e in eps],
+    }
 
 
 def mpc_reference(cache: str | os.PathLike[str], horizon: int = 15) -> dict[str, Any]:
@@ -141,18 +150,13 @@ def mpc_reference(cache: str | os.PathLike[str], horizon: int = 15) -> dict[str,
     start = time.perf_counter()
     env = gym.make(ENV_ID, observation=OBSERVATION)
     ep = rollout(env, MPCAgent.from_env(env, horizon=horizon), options={"scenario": "paper"})
-    result["paper"] = {"cost": ep.cost, "saturated": ep.metrics.saturated_steps, "travel": ep.travel,
-                       "end": ep.end_reason}  # fmt: skip
+    result["paper"] = _paper_record(ep)
     result["held_out"] = {}
     for path in HELD_OUT_PATHS:
         env = gym.make(ENV_ID, path=path, observation=OBSERVATION)
         mpc = MPCAgent.from_env(env, horizon=horizon, jit=path != "random")
         eps = [rollout(env, mpc, seed=seed) for seed in HELD_OUT_SEEDS]
-        result["held_out"][path] = {
-            "cost": [e.cost for e in eps],
-            "saturated": [e.metrics.saturated_steps for e in eps],
-            "end": [e.end_reason for e in eps],
-        }
+        result["held_out"][path] = _held_out_record(eps)
     result["constant"] = evaluate_controller(ConstantSpeedAgent(0.2))
     result["wall_time_s"] = time.perf_counter() - start
     cache.parent.mkdir(parents=True, exist_ok=True)
