@@ -61,15 +61,20 @@ import casadi as ca
 import numpy as np
 
 from omr_gym.backend import MATH, casadi_ops
-from omr_gym.dynamics import advance, evaluate_law
+from omr_gym.cost import speed_cost, tracking_cost
+from omr_gym.dynamics import Drive, State, advance, evaluate_law
 from omr_gym.guard import guard_speed
+from omr_gym.validation import is_number, non_negative_float, non_negative_int, positive_float, positive_int
 
 __all__ = [
     "MPC_PRESETS",
+    "NOMINAL",
     "HorizonExpressions",
     "MPCAgent",
     "MPCSettings",
     "MPCSolution",
+    "Structure",
+    "horizon_expressions",
     "reference_nlp",
     "terminal_residuals",
 ]
@@ -78,10 +83,6 @@ SOLVERS = ("sqp", "ipopt", "sqpmethod")
 
 #: Relative slack in the merit line search's Armijo test (round-off of the cost near optimum).
 _ARMIJO = 1e-4
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -129,48 +130,33 @@ class MPCSettings:
     progress_speed: float | None = None
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the first setting that is out of range."""
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)) or self.horizon < 1:
-            raise ValueError(f"MPCSettings.horizon must be an integer >= 1 (steps), got {self.horizon!r}")
-        if not (_is_number(self.terminal_weight) and math.isfinite(self.terminal_weight) and self.terminal_weight >= 0):
-            raise ValueError(
-                f"MPCSettings.terminal_weight must be a non-negative finite factor, got {self.terminal_weight!r}"
-            )
-        if self.progress_speed is not None and not (
-            _is_number(self.progress_speed) and math.isfinite(self.progress_speed) and self.progress_speed >= 0
-        ):
-            raise ValueError(
-                f"MPCSettings.progress_speed must be None or a non-negative finite speed in m/s, "
-                f"got {self.progress_speed!r}"
-            )
-        if self.Q is not None:
-            q = np.asarray(self.Q, dtype=float).ravel()
-            if q.shape != (3,) or not np.all(np.isfinite(q)) or np.any(q < 0):
-                raise ValueError(f"MPCSettings.Q must be three non-negative finite weights, got {self.Q!r}")
-        if self.R is not None and not (_is_number(self.R) and math.isfinite(self.R) and self.R >= 0):
-            raise ValueError(f"MPCSettings.R must be a non-negative finite weight, got {self.R!r}")
-        if not (_is_number(self.u_min) and math.isfinite(self.u_min) and self.u_min >= 0):
-            raise ValueError(f"MPCSettings.u_min must be a non-negative finite speed in m/s, got {self.u_min!r}")
+        set_ = object.__setattr__  # frozen: the checked values replace the given ones once
+        set_(self, "horizon", positive_int("MPCSettings.horizon (steps)", self.horizon))
+        set_(self, "max_iter", non_negative_int("MPCSettings.max_iter", self.max_iter))
+        for name in ("terminal_weight", "u_min"):
+            set_(self, name, non_negative_float(f"MPCSettings.{name}", getattr(self, name)))
+        for name in ("tol", "feasibility_tol"):
+            set_(self, name, positive_float(f"MPCSettings.{name}", getattr(self, name)))
+        for name in ("progress_speed", "R"):
+            value = getattr(self, name)
+            set_(self, name, None if value is None else non_negative_float(f"MPCSettings.{name}", value))
         if self.u_max is not None:
-            if not (_is_number(self.u_max) and math.isfinite(self.u_max) and self.u_max > 0):
-                raise ValueError(f"MPCSettings.u_max must be a positive finite speed in m/s, got {self.u_max!r}")
+            set_(self, "u_max", positive_float("MPCSettings.u_max (m/s)", self.u_max))
             if self.u_max < self.u_min:
                 raise ValueError(f"MPCSettings.u_min ({self.u_min}) must not exceed u_max ({self.u_max})")
+        if self.Q is not None:
+            q = np.asarray(self.Q, dtype=object).ravel()
+            if q.shape != (3,) or not all(is_number(v) for v in q):
+                raise ValueError(f"MPCSettings.Q must be three non-negative finite weights, got {self.Q!r}")
+            q0, q1, q2 = (non_negative_float("MPCSettings.Q", v) for v in q)
+            set_(self, "Q", (q0, q1, q2))
         if self.solver not in SOLVERS:
             raise ValueError(f"MPCSettings.solver must be one of {SOLVERS}, got {self.solver!r}")
-        for name in ("tol", "feasibility_tol"):
-            value = getattr(self, name)
-            if not (_is_number(value) and math.isfinite(value) and value > 0):
-                raise ValueError(f"MPCSettings.{name} must be a positive finite number, got {value!r}")
-        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 0:
-            raise ValueError(f"MPCSettings.max_iter must be an integer >= 0, got {self.max_iter!r}")
         if not isinstance(self.jit, bool):
             raise ValueError(f"MPCSettings.jit must be True or False, got {self.jit!r}")
-        if not all(isinstance(f, str) for f in self.jit_flags):
-            raise ValueError(f"MPCSettings.jit_flags must be strings, got {self.jit_flags!r}")
+        if isinstance(self.jit_flags, str) or not all(isinstance(f, str) for f in self.jit_flags):
+            raise ValueError(f"MPCSettings.jit_flags must be a sequence of strings, got {self.jit_flags!r}")
+        set_(self, "jit_flags", tuple(self.jit_flags))
         if not isinstance(self.solver_options, dict):
             raise ValueError(f"MPCSettings.solver_options must be a dict, got {self.solver_options!r}")
 
@@ -213,13 +199,6 @@ class _Problem(NamedTuple):
 def terminal_residuals(x_e: Any, y_e: Any, theta_e: Any, problem: _Problem, xp: Any = ca) -> list[Any]:
     """Residuals whose squared sum is the terminal cost V_f, the law's cost-to-go from x_N.
 
-    Args:
-        x_e: along-track error at the horizon's last state, m.
-        y_e: cross-track error, m.
-        theta_e: orientation error, rad.
-        problem: the NLP's weights and gains.
-        xp: the namespace of sqrt (CasADi by default).
-
     With rho = x_e^2 + y_e^2 (the law's Lyapunov function, invariant under the rotation of
     the path frame, so its decrease does not depend on the curvature),
 
@@ -232,8 +211,10 @@ def terminal_residuals(x_e: Any, y_e: Any, theta_e: Any, problem: _Problem, xp: 
     It makes stopping cost what it really costs: the error stays, V_f does not fall.
 
     Args:
-        x_e, y_e, theta_e: the errors at the last predicted state (m, m, rad); floats, arrays
-            or CasADi symbols.
+        x_e: along-track error at the horizon's last state, m (a float, an array or a
+            CasADi symbol; likewise the other two).
+        y_e: cross-track error, m.
+        theta_e: orientation error, rad.
         problem: the MPC's problem (``agent.model.problem``): weights, gains, u_ref, Delta and
             ``terminal_weight`` w.
         xp: the namespace with ``sqrt`` for the inputs (``casadi`` or ``numpy``).
@@ -249,23 +230,72 @@ def terminal_residuals(x_e: Any, y_e: Any, theta_e: Any, problem: _Problem, xp: 
     return [w * x_e, w * y_e, math.sqrt(scale * q_th / (2.0 * gains.k3)) * theta_e]
 
 
-def _stage_function(problem: _Problem, sym) -> ca.Function:
-    """One step of the closed loop on symbols, with its Jacobians.
+class Structure(NamedTuple):
+    """What fixes the shape of an MPC's prediction model (:func:`horizon_expressions`).
 
-    (z, u) -> (x_e, y_e, theta_e) at z, wheel speeds per unit u_R at z, next z, and
-    d errors / dz, d wheels / dz, d next / dz, d next / du.
+    Attributes:
+        delay_steps: d, the commands in flight at the sampling instant: the first d inputs
+            of the horizon are parameters, the solver chooses the other N - d.
+        lag: the motor lag's factors (a, b) (:func:`omr_gym.perturbation.lag_factors`), or
+            None: with a lag the three motor speeds are predicted states.
+        plant: whether the robot's traction, wheel distance and wheel limit are parameters
+            of the prediction (a plant-aware MPC); False: the paper's robot, whose model
+            has only the state as parameters.
+    """
+
+    delay_steps: int = 0
+    lag: tuple[float, float] | None = None
+    plant: bool = False
+
+    @property
+    def n_state(self) -> int:
+        """Predicted state: (x, y, theta, s) and, with a lag, the three motor speeds."""
+        return 7 if self.lag is not None else 4
+
+    @property
+    def q_max_index(self) -> int | None:
+        """The parameter vector's entry that holds the wheel limit (after the state, traction and L_w), or None."""
+        return self.n_state + 4 if self.plant else None
+
+    @property
+    def n_parameters(self) -> int:
+        """The parameters: the state, and for a plant the traction (3), L_w, the limit and the commands in flight."""
+        return self.n_state + 5 + self.delay_steps if self.plant else self.n_state
+
+
+#: The paper's robot: the nominal MPC's model.
+NOMINAL = Structure()
+
+
+def _stage_function(problem: _Problem, structure: Structure, sym: Any) -> ca.Function:
+    """One step of the closed loop on symbols, with its Jacobians: the env's own step.
+
+    (z, u[, c]) -> (x_e, y_e, theta_e) at z, wheel speeds per unit u_R at z, next z, and
+    d errors / dz, d wheels / dz, d next / dz, d next / du, where c = (c_1, c_2, c_3, L_w)
+    (traction and wheel distance) for a plant-aware model.  No saturation: the wheel
+    constraint keeps the commanded speeds within the limit.
     """
     cfg = problem.config
     xp = casadi_ops()
-    z, u = sym.sym("z", 4), sym.sym("u")
-    ev: Any = evaluate_law(z[0], z[1], z[2], z[3], problem.path, cfg.robot, cfg.gains, xp)
-    nx, ny, nth, ns, *_ = advance(z[0], z[1], z[2], z[3], u, ev.law, cfg.robot, cfg.dt, cfg.integrator, None, xp)
+    z, u = sym.sym("z", structure.n_state), sym.sym("u")
+    state = State(z[0], z[1], z[2], z[3])
+    ev: Any = evaluate_law(state, problem.path, cfg, xp)
+    inputs, drive = [z, u], None
+    if structure.plant:
+        c = sym.sym("c", 4)
+        inputs.append(c)
+        motor = (z[4], z[5], z[6]) if structure.lag is not None else (0.0, 0.0, 0.0)
+        drive = Drive(motor, structure.lag, 1.0, (c[0], c[1], c[2]), c[3])
+    moved = advance(state, u, ev.law, cfg, None, drive, xp)
     e = ca.vertcat(ev.x_e, ev.y_e, ev.theta_e)
     g = ca.vertcat(ev.law.q1, ev.law.q2, ev.law.q3)
-    z_next = ca.vertcat(nx, ny, nth, ns)
+    nxt = [moved.x, moved.y, moved.theta, moved.s]
+    if structure.lag is not None:
+        nxt += list(moved.motor)
+    z_next = ca.vertcat(*nxt)
     return ca.Function(
         "omr_stage",
-        [z, u],
+        inputs,
         [e, g, z_next, ca.jacobian(e, z), ca.jacobian(g, z), ca.jacobian(z_next, z), ca.jacobian(z_next, u)],
     )
 
@@ -326,20 +356,33 @@ def _terminal_function(problem: _Problem, sym: Any) -> ca.Function:
     return ca.Function("omr_terminal", [e], [t, ca.jacobian(t, e)])
 
 
-def _horizon_expressions(problem: _Problem, sym: Any) -> HorizonExpressions:
+def horizon_expressions(problem: _Problem, sym: Any, structure: Structure = NOMINAL) -> HorizonExpressions:
     """Rollout over the horizon with sensitivities d z_k / d u by the chain rule.
 
-    The per-step Jacobians of one stage function are chained (Z_{k+1} = A_k Z_k + B_k e_k^T),
-    so the graph grows linearly in N instead of expanding the path once per input.
+    Steps 0..d-1 take the commands in flight (parameters), steps d..N-1 the N - d inputs; the
+    wheel rows are those of the chosen inputs; the cost has the errors at z_1..z_N and the
+    terminal cost.  The per-step Jacobians of one stage function are chained
+    (Z_{k+1} = A_k Z_k + B_k e_k^T), so the graph grows linearly in N instead of expanding
+    the path once per input.
+
+    Args:
+        problem: the NLP's model and weights.
+        sym: ``ca.SX`` or ``ca.MX``.
+        structure: the model's shape (:class:`Structure`); the paper's robot by default.
     """
-    N = problem.horizon
-    stage, terminal = _stage_function(problem, sym), _terminal_function(problem, sym)
-    u, p = sym.sym("u", N), sym.sym("p", 4)
+    N, d, nz = problem.horizon, structure.delay_steps, structure.n_state
+    n = N - d
+    stage, terminal = _stage_function(problem, structure, sym), _terminal_function(problem, sym)
+    u, p = sym.sym("u", n), sym.sym("p", structure.n_parameters)
+    z = p[0:nz]
+    constants = [p[nz : nz + 4]] if structure.plant else []
+    in_flight = [p[nz + 5 + k] for k in range(d)]
     sqrt_q = ca.diag(ca.DM(np.sqrt(problem.Q)))
-    z, Z = p, sym.zeros(4, N)  # Z = d z_k / d u, zero in the columns j >= k
-    res, jac_res, wheels, jac_wheels, states, errors = [], [], [], [], [p], []
+    Z = sym.zeros(nz, n)  # d z_k / d u: zero until the first chosen input acts
+    res, jac_res, wheels, jac_wheels, states, errors = [], [], [], [], [z], []
     for k in range(N + 1):
-        e_k, g_k, z_next, de, dg, A, B = stage(z, u[k] if k < N else 0.0)
+        u_k = 0.0 if k == N else (in_flight[k] if k < d else u[k - d])
+        e_k, g_k, z_next, de, dg, A, B = stage(z, u_k, *constants)
         errors.append(e_k)
         if k > 0:
             res.append(sqrt_q @ e_k)
@@ -349,11 +392,12 @@ def _horizon_expressions(problem: _Problem, sym: Any) -> HorizonExpressions:
             res.append(t_N)
             jac_res.append(dt_de @ (de @ Z))
             break
-        unit = ca.DM.zeros(1, N)
-        unit[k] = 1.0
-        wheels.append(u[k] * g_k)
-        jac_wheels.append(u[k] * (dg @ Z) + g_k @ unit)  # d(u_k g(z_k)) / du
-        Z = A @ Z + B @ unit
+        if k >= d:
+            unit = ca.DM.zeros(1, n)
+            unit[k - d] = 1.0
+            wheels.append(u_k * g_k)
+            jac_wheels.append(u_k * (dg @ Z) + g_k @ unit)  # d(u_k g(z_k)) / du
+            Z = A @ Z + B @ unit
         z = z_next
         states.append(z)
     return HorizonExpressions.stack(u, p, res, jac_res, wheels, jac_wheels, states, errors)
@@ -382,21 +426,15 @@ def reference_nlp(problem_or_env, horizon: int | None = None, sym=ca.MX, termina
     cfg, N = problem.config, problem.horizon
     xp = casadi_ops()
     u, p = sym.sym("u", N), sym.sym("p", 4)
-    x, y, theta, s = p[0], p[1], p[2], p[3]
+    state = State(p[0], p[1], p[2], p[3])
     cost, wheels = 0, []
-    ev: Any = evaluate_law(x, y, theta, s, problem.path, cfg.robot, cfg.gains, xp)
+    ev: Any = evaluate_law(state, problem.path, cfg, xp)
     for k in range(N):  # the law once per predicted state: for the wheels here and the cost below
-        x, y, theta, s, commanded, _, _ = advance(
-            x, y, theta, s, u[k], ev.law, cfg.robot, cfg.dt, cfg.integrator, None, xp
-        )
-        wheels += list(commanded)
-        ev = evaluate_law(x, y, theta, s, problem.path, cfg.robot, cfg.gains, xp)
-        cost += (
-            problem.Q[0] * ev.x_e**2
-            + problem.Q[1] * ev.y_e**2
-            + problem.Q[2] * ev.theta_e**2
-            + problem.R * (u[k] - problem.u_ref) ** 2
-        )
+        moved = advance(state, u[k], ev.law, cfg, None, None, xp)
+        wheels += list(moved.commanded)
+        state = State(moved.x, moved.y, moved.theta, moved.s)
+        ev = evaluate_law(state, problem.path, cfg, xp)
+        cost += tracking_cost(problem.Q, ev.x_e, ev.y_e, ev.theta_e) + speed_cost(problem.R, u[k], problem.u_ref)
     cost += sum(t**2 for t in terminal_residuals(ev.x_e, ev.y_e, ev.theta_e, problem))
     return {
         "x": u,
@@ -514,20 +552,18 @@ def _nlpsol_options(settings: MPCSettings) -> dict[str, Any]:
 class _Model:
     """The horizon's model and solver for one path, built once and then only evaluated.
 
-    ``expressions`` builds the horizon on symbols (default :func:`_horizon_expressions`, the
-    nominal robot); ``q_max_index`` is the entry of the parameter vector that holds the wheel
-    limit, None for the problem's fixed ``q_max`` (:mod:`agents.mpc_plant` passes both).
+    ``structure`` is the prediction model's shape (:class:`Structure`; the paper's robot by
+    default, :mod:`agents.mpc_plant` passes a plant's), whose ``q_max_index`` is the entry of
+    the parameter vector that holds the wheel limit (None: the problem's fixed ``q_max``).
     """
 
-    def __init__(
-        self, problem: _Problem, settings: MPCSettings, expressions: Any = None, q_max_index: int | None = None
-    ) -> None:
+    def __init__(self, problem: _Problem, settings: MPCSettings, structure: Structure = NOMINAL) -> None:
         t0 = time.perf_counter()
         self.problem, self.settings = problem, settings
         self.q_max = problem.q_max  # the wheel limit of the current solve (m/s)
-        self._q_max_index = q_max_index
+        self._q_max_index = structure.q_max_index
         sym = ca.SX if problem.path.supports_sx else ca.MX
-        ex = (_horizon_expressions if expressions is None else expressions)(problem, sym)
+        ex = horizon_expressions(problem, sym, structure)
         self.rollout = ca.Function(
             "omr_rollout", [ex.u, ex.p], [ex.states, ex.errors, ca.reshape(ex.wheels, 3, ex.wheels.numel() // 3)]
         )
@@ -535,7 +571,7 @@ class _Model:
         self.solver = settings.solver
         if settings.solver == "sqp":
             self._build_sqp(ex, sym)
-        elif expressions is not None:
+        elif structure != NOMINAL:
             raise ValueError(f"this prediction model needs MPCSettings.solver 'sqp', got {settings.solver!r}")
         else:
             nlp = reference_nlp(problem, sym=sym)
@@ -779,7 +815,7 @@ def _finite_number(info: dict[str, Any], key: str, meaning: str) -> float:
     if key not in info:
         raise ValueError(f"info[{key!r}] is missing: the MPC needs {meaning}")
     value = info[key]
-    if not (_is_number(value) or (isinstance(value, np.ndarray) and value.shape == () and value.dtype.kind in "iuf")):
+    if not (is_number(value) or (isinstance(value, np.ndarray) and value.shape == () and value.dtype.kind in "iuf")):
         raise ValueError(f"info[{key!r}] must be a finite number ({meaning}), got {value!r}")
     number = float(value)
     if not math.isfinite(number):
@@ -797,8 +833,9 @@ class MPCAgent:
     """
 
     def __init__(self, env, settings: MPCSettings | None = None) -> None:
+        if settings is not None and not isinstance(settings, MPCSettings):
+            raise ValueError(f"settings must be an MPCSettings (checked when built), got {settings!r}")
         self.settings = MPCSettings() if settings is None else settings
-        self.settings.validate()
         self._env = env.unwrapped
         cfg = self._env.config
         self.u_ref = float(cfg.u_ref)

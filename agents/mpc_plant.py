@@ -13,9 +13,10 @@ plant-aware MPC", the design):
   distance** L_w: parameters of the prediction (so one compiled model serves every episode
   on a path).
 
-The prediction is :func:`omr_gym.dynamics.evaluate_law` and
-:func:`omr_gym.perturbation.plant_advance` evaluated on CasADi symbols: the functions the
-env runs on floats (one source of truth).  It applies no saturation: the wheel constraint
+The prediction is :func:`omr_gym.dynamics.evaluate_law` and :func:`omr_gym.dynamics.advance`
+with the plant model's :class:`~omr_gym.dynamics.Drive`, evaluated on CasADi symbols and
+unrolled by :func:`agents.mpc.horizon_expressions`: the functions the env runs on floats (one
+source of truth).  It applies no saturation: the wheel constraint
 keeps the commanded wheels u_k g(z_k) within the limit the agent believes in, for the
 inputs it chooses (k = d..N-1); the commands in flight were chosen under the same limit for
 the predicted state.
@@ -29,43 +30,23 @@ deployable robust variant, :func:`robust_plant`).
 
 from __future__ import annotations
 
-import functools
-import math
 from collections import deque
 from dataclasses import dataclass, fields, replace
-from typing import Any, NamedTuple
+from typing import Any
 
-import casadi as ca
 import numpy as np
 
-from agents.mpc import (
-    HorizonExpressions,
-    MPCAgent,
-    MPCSettings,
-    _Model,
-    _Problem,
-    _problem_for_env,
-    _terminal_function,
-    read_state,
-)
-from omr_gym.backend import MATH, casadi_ops
+from agents.mpc import MPCAgent, MPCSettings, Structure, _Model, _problem_for_env, read_state
+from omr_gym.backend import MATH
 from omr_gym.control_law import max_feasible_speed
-from omr_gym.dynamics import evaluate_law
+from omr_gym.dynamics import Drive, State, advance, evaluate_law
 from omr_gym.guard import guard_speed
-from omr_gym.perturbation import PRESETS, Perturbation, PerturbationPreset, Wheels, lag_factors, plant_advance
+from omr_gym.perturbation import PRESETS, Perturbation, PerturbationPreset, lag_factors
 from omr_gym.robot import RobotParams
-from omr_gym.saturation import Saturation, saturate
+from omr_gym.saturation import saturation_function
+from omr_gym.validation import non_negative_float, non_negative_int, positive_float
 
 __all__ = ["ROBUST_MARGINS", "PlantMPCAgent", "PlantModel", "robust_margin", "robust_plant"]
-
-
-def _positive(value: Any) -> bool:
-    return bool(
-        isinstance(value, (int, float, np.integer, np.floating))
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value > 0
-    )
 
 
 @dataclass(frozen=True)
@@ -87,27 +68,25 @@ class PlantModel:
     wheel_distance: float | None = None
 
     def __post_init__(self) -> None:
-        d = self.delay_steps
-        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 0:
-            raise ValueError(f"PlantModel.delay_steps must be an integer >= 0 (steps), got {d!r}")
-        object.__setattr__(self, "delay_steps", int(d))
-        tau = self.motor_time_constant
-        if not (tau == 0 or _positive(tau)) or isinstance(tau, bool):
-            raise ValueError(f"PlantModel.motor_time_constant must be a finite time >= 0 in s, got {tau!r}")
-        object.__setattr__(self, "motor_time_constant", float(tau))
+        set_ = object.__setattr__  # frozen: the checked values replace the given ones once
+        set_(self, "delay_steps", non_negative_int("PlantModel.delay_steps (steps)", self.delay_steps))
+        set_(
+            self,
+            "motor_time_constant",
+            non_negative_float("PlantModel.motor_time_constant (s)", self.motor_time_constant),
+        )
         try:
-            traction = tuple(float(c) for c in np.asarray(self.traction, dtype=float).ravel())
+            traction = np.asarray(self.traction, dtype=object).ravel()
         except (TypeError, ValueError):
-            traction = ()
-        if len(traction) != 3 or not all(_positive(c) for c in traction):
+            traction = np.zeros(0)
+        if traction.shape != (3,):
             raise ValueError(f"PlantModel.traction must be three positive finite factors, got {self.traction!r}")
-        object.__setattr__(self, "traction", traction)
+        c1, c2, c3 = (positive_float("PlantModel.traction", c) for c in traction)
+        set_(self, "traction", (c1, c2, c3))
         for name, unit in (("q_max", "m/s"), ("wheel_distance", "m")):
             value = getattr(self, name)
             if value is not None:
-                if not _positive(value):
-                    raise ValueError(f"PlantModel.{name} must be None or a positive finite {unit}, got {value!r}")
-                object.__setattr__(self, name, float(value))
+                set_(self, name, positive_float(f"PlantModel.{name} ({unit}; or None)", value))
 
     def limit(self, robot: RobotParams) -> float:
         """The wheel limit in m/s (the nominal q_max unless given)."""
@@ -179,88 +158,6 @@ def robust_plant(perturbation: Perturbation, robot: RobotParams, margin: float |
     )
 
 
-class _Structure(NamedTuple):
-    """What fixes the plant-aware NLP's shape: the delay and the lag factors (a, b) or None."""
-
-    delay_steps: int
-    lag: tuple[float, float] | None
-
-    @property
-    def n_state(self) -> int:
-        """Predicted state: (x, y, theta, s) and, with a lag, the three motor speeds."""
-        return 7 if self.lag is not None else 4
-
-    @property
-    def q_max_index(self) -> int:
-        """The parameter vector: state, traction (3), L_w, the wheel limit, the commands in flight."""
-        return self.n_state + 4
-
-
-def _plant_stage_function(problem: _Problem, structure: _Structure, sym: Any) -> ca.Function:
-    """One step of the closed loop on the plant model, with its Jacobians.
-
-    (z, u, c) with c = (c_1, c_2, c_3, L_w) -> errors at z, wheel speeds per unit u_R at z,
-    next z, and d errors / dz, d wheels / dz, d next / dz, d next / du.
-    """
-    cfg = problem.config
-    xp = casadi_ops()
-    z, u, c = sym.sym("z", structure.n_state), sym.sym("u"), sym.sym("c", 4)
-    ev: Any = evaluate_law(z[0], z[1], z[2], z[3], problem.path, cfg.robot, cfg.gains, xp)
-    motor = (z[4], z[5], z[6]) if structure.lag is not None else (0.0, 0.0, 0.0)
-    wheels = Wheels(motor, structure.lag, 1.0, (c[0], c[1], c[2]), c[3])
-    moved = plant_advance(z[0], z[1], z[2], z[3], u, ev.law, cfg.robot, cfg.dt, cfg.integrator, wheels, None, xp)
-    e = ca.vertcat(ev.x_e, ev.y_e, ev.theta_e)
-    g = ca.vertcat(ev.law.q1, ev.law.q2, ev.law.q3)
-    nxt = [moved.x, moved.y, moved.theta, moved.s]
-    if structure.lag is not None:
-        nxt += list(moved.motor)
-    z_next = ca.vertcat(*nxt)
-    return ca.Function(
-        "omr_plant_stage",
-        [z, u, c],
-        [e, g, z_next, ca.jacobian(e, z), ca.jacobian(g, z), ca.jacobian(z_next, z), ca.jacobian(z_next, u)],
-    )
-
-
-def _plant_horizon_expressions(problem: _Problem, sym: Any, structure: _Structure) -> HorizonExpressions:
-    """The horizon through the plant model, with sensitivities by the chain rule.
-
-    Steps 0..d-1 take the commands in flight (parameters), steps d..N-1 the N - d inputs;
-    the wheel rows are those of the chosen inputs.  The cost has the errors at z_1..z_N and
-    the terminal cost, as in :func:`agents.mpc._horizon_expressions`.
-    """
-    N, d, nz = problem.horizon, structure.delay_steps, structure.n_state
-    n = N - d
-    stage, terminal = _plant_stage_function(problem, structure, sym), _terminal_function(problem, sym)
-    u, p = sym.sym("u", n), sym.sym("p", structure.q_max_index + 1 + d)
-    z, c = p[0:nz], p[nz : nz + 4]
-    in_flight = [p[structure.q_max_index + 1 + k] for k in range(d)]
-    sqrt_q = ca.diag(ca.DM(np.sqrt(problem.Q)))
-    Z = sym.zeros(nz, n)  # d z_k / d u: zero until the first chosen input acts
-    res, jac_res, wheels, jac_wheels, states, errors = [], [], [], [], [z], []
-    for k in range(N + 1):
-        u_k = 0.0 if k == N else (in_flight[k] if k < d else u[k - d])
-        e_k, g_k, z_next, de, dg, A, B = stage(z, u_k, c)
-        errors.append(e_k)
-        if k > 0:
-            res.append(sqrt_q @ e_k)
-            jac_res.append(sqrt_q @ (de @ Z))
-        if k == N:
-            t_N, dt_de = terminal(e_k)
-            res.append(t_N)
-            jac_res.append(dt_de @ (de @ Z))
-            break
-        if k >= d:
-            unit = ca.DM.zeros(1, n)
-            unit[k - d] = 1.0
-            wheels.append(u_k * g_k)
-            jac_wheels.append(u_k * (dg @ Z) + g_k @ unit)
-            Z = A @ Z + B @ unit
-        z = z_next
-        states.append(z)
-    return HorizonExpressions.stack(u, p, res, jac_res, wheels, jac_wheels, states, errors)
-
-
 class PlantMPCAgent(MPCAgent):
     """The MPC whose horizon predicts the robot through a :class:`PlantModel`.
 
@@ -276,14 +173,10 @@ class PlantMPCAgent(MPCAgent):
         self._structure = self._shape(self._plant, env.unwrapped.config.dt)
         self._queue: deque[float] = deque()
         self._motor: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._plant_models: dict[tuple[int, _Structure | None], tuple[Any, _Model]] = {}
-        self._model_key: tuple[int, _Structure | None] | None = None
+        self._plant_models: dict[tuple[int, Structure | None], tuple[Any, _Model]] = {}
+        self._model_key: tuple[int, Structure | None] | None = None
         cfg = env.unwrapped.config
-        self._saturation = (
-            None
-            if cfg.saturation is Saturation.NONE
-            else functools.partial(saturate, strategy=cfg.saturation, robot=cfg.robot, share=cfg.priority_share)
-        )
+        self._saturation = saturation_function(cfg.saturation, cfg.robot, cfg.priority_share)
         super().__init__(env, settings)
         if self.settings.solver != "sqp" and not self._plant.is_nominal(self._robot):
             raise ValueError(f"PlantMPCAgent needs MPCSettings.solver 'sqp', got {self.settings.solver!r}")
@@ -334,12 +227,12 @@ class PlantMPCAgent(MPCAgent):
         self._structure = self._shape(plant, self._env.config.dt)
         self.reset()
 
-    def _shape(self, plant: PlantModel, dt: float) -> _Structure | None:
+    def _shape(self, plant: PlantModel, dt: float) -> Structure | None:
         """The NLP's shape, None for the nominal model (then :class:`MPCAgent`'s own NLP)."""
         if plant.is_nominal(self._robot):
             return None
         lag = lag_factors(Perturbation(motor_time_constant=plant.motor_time_constant), dt)
-        return _Structure(plant.delay_steps, lag)
+        return Structure(plant.delay_steps, lag, plant=True)
 
     @property
     def n_inputs(self) -> int:
@@ -370,11 +263,7 @@ class PlantMPCAgent(MPCAgent):
         entry = self._plant_models.get(key)
         if entry is None or entry[0] is not path:
             problem = _problem_for_env(self._env, self.settings, path)
-            if structure is None:
-                model = _Model(problem, self.settings)
-            else:
-                build = functools.partial(_plant_horizon_expressions, structure=structure)
-                model = _Model(problem, self.settings, build, q_max_index=structure.q_max_index)
+            model = _Model(problem, self.settings) if structure is None else _Model(problem, self.settings, structure)
             if len(self._plant_models) >= 8:  # path="random" draws a new curve every reset
                 self._plant_models.pop(next(iter(self._plant_models)))
             self._plant_models[key] = (path, model)
@@ -390,7 +279,7 @@ class PlantMPCAgent(MPCAgent):
         """The path of the current model (set by the act that uses it)."""
         return self._path if self._path is not None else self._env.path
 
-    def _parameters(self, state: np.ndarray, structure: _Structure) -> np.ndarray:
+    def _parameters(self, state: np.ndarray, structure: Structure) -> np.ndarray:
         """The NLP's parameters: state, motors, traction, L_w, the believed limit, the queue."""
         robot = self._robot
         motors = self._motor if structure.lag is not None else ()
@@ -406,37 +295,36 @@ class PlantMPCAgent(MPCAgent):
             dtype=float,
         )
 
-    def _wheels(self, structure: _Structure) -> Wheels:
+    def _drive(self, structure: Structure) -> Drive:
         robot = self._robot
         ratio = self._plant.limit(robot) / robot.q_max
-        return Wheels(self._motor, structure.lag, ratio, self._plant.traction, self._plant.distance(robot))
+        return Drive(self._motor, structure.lag, ratio, self._plant.traction, self._plant.distance(robot))
 
-    def _feasible_when_acting(self, state: np.ndarray, structure: _Structure) -> float:
+    def _feasible_when_acting(self, state: np.ndarray, structure: Structure) -> float:
         """The largest u_R within the believed limit at the state where the next command acts.
 
         The commands in flight are rolled on floats through the same model as the horizon
         (no saturation), so this is the prediction's z_d.
         """
-        cfg, robot, path = self._env.config, self._robot, self._current_path
-        x, y, theta, s = (float(v) for v in state)
-        wheels = self._wheels(structure)
+        cfg, path = self._env.config, self._current_path
+        z = State(*(float(v) for v in state))
+        drive = self._drive(structure)
         for u_act in self._queue:
-            ev = evaluate_law(x, y, theta, s, path, robot, cfg.gains, MATH)
-            moved = plant_advance(x, y, theta, s, u_act, ev.law, robot, cfg.dt, cfg.integrator, wheels, None, MATH)
-            x, y, theta, s = moved.x, moved.y, moved.theta, moved.s
-            wheels = wheels._replace(motor=moved.motor)
-        ev = evaluate_law(x, y, theta, s, path, robot, cfg.gains, MATH)
-        return float(max_feasible_speed(ev.law, self._plant.limit(robot), MATH))
+            ev = evaluate_law(z, path, cfg, MATH)
+            moved = advance(z, u_act, ev.law, cfg, None, drive, MATH)
+            z = State(moved.x, moved.y, moved.theta, moved.s)
+            drive = drive._replace(motor=moved.motor)
+        ev = evaluate_law(z, path, cfg, MATH)
+        return float(max_feasible_speed(ev.law, self._plant.limit(self._robot), MATH))
 
-    def _after_sending(self, state: np.ndarray, u: float, structure: _Structure) -> None:
+    def _after_sending(self, state: np.ndarray, u: float, structure: Structure) -> None:
         """Track the motors (the env's update at the measured state) and the queue."""
         u_act = self._queue[0] if self._queue else u
         if structure.lag is not None:
-            cfg, robot, path = self._env.config, self._robot, self._current_path
-            x, y, theta, s = (float(v) for v in state)
-            ev = evaluate_law(x, y, theta, s, path, robot, cfg.gains, MATH)
-            wheels, sat = self._wheels(structure), self._saturation
-            moved = plant_advance(x, y, theta, s, u_act, ev.law, robot, cfg.dt, cfg.integrator, wheels, sat, MATH)
+            cfg, path = self._env.config, self._current_path
+            z = State(*(float(v) for v in state))
+            ev = evaluate_law(z, path, cfg, MATH)
+            moved = advance(z, u_act, ev.law, cfg, self._saturation, self._drive(structure), MATH)
             m1, m2, m3 = moved.motor
             self._motor = (float(m1), float(m2), float(m3))
         if self._queue:

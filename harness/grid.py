@@ -9,7 +9,6 @@ for the rest of the grid.  Every task is seeded, so the three give the same numb
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
 import signal
@@ -24,11 +23,12 @@ import numpy as np
 
 from harness.catalogue import AgentKind, AgentSpec, load_policy, make_agent, make_env
 from harness.settings import EvalConfig
-from omr_gym.control_law import tracking_errors
+from omr_gym.backend import MATH
+from omr_gym.control_law import pose_from_errors, tracking_errors
 from omr_gym.paths import Path, make_path
 from omr_gym.robot import RobotParams
 from omr_gym.rollout import rollout
-from omr_gym.scenarios import SCENARIOS
+from omr_gym.scenarios import SCENARIOS, float_frame
 
 __all__ = [
     "EpisodeResult",
@@ -122,11 +122,8 @@ def start_options(env: Any, config: EvalConfig, seed: int | None) -> tuple[int |
     if config.start == "random":
         return seed, None
     _, info = env.reset(seed=0)
-    frame = info["path"].frame(np.array(0.0))
     x_e, y_e, theta_e = _paper_start_errors()
-    c, s = math.cos(float(frame.phi)), math.sin(float(frame.phi))
-    pose = (float(frame.x) + c * x_e - s * y_e, float(frame.y) + s * x_e + c * y_e, float(frame.theta_d) + theta_e)
-    return 0, {"pose": pose, "s": 0.0}
+    return 0, {"pose": pose_from_errors(float_frame(info["path"], 0.0), x_e, y_e, theta_e, MATH), "s": 0.0}
 
 
 def _agent_stats(agent: Any, metrics: Mapping[str, Number]) -> dict[str, Number]:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MATH", "NUMPY", "Namespace", "Value", "casadi_ops", "new_named", "wrap_angle"]
+__all__ = ["MATH", "NUMPY", "Namespace", "Triple", "Value", "casadi_ops", "new_named", "wrap_angle"]
 
 #: One of :data:`NUMPY`, :data:`MATH` or :func:`casadi_ops`: the operations the maths is written against.
 Namespace = SimpleNamespace
@@ -22,6 +22,9 @@ Namespace = SimpleNamespace
 #: A backend-generic value: a Python float, a NumPy array or a CasADi symbol (SX/MX).
 #: CasADi ships no type information, so a checker sees this as ``Any``; it documents intent.
 Value = Any
+
+#: Three backend-generic values: wheel speeds (q1, q2, q3) or a body velocity (u, v, omega).
+Triple = tuple[Value, Value, Value]
 
 NUMPY = SimpleNamespace(
     name="numpy",

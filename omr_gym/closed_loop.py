@@ -15,20 +15,49 @@ from omr_gym.info import EpisodeEnd
 from omr_gym.paths import Circle, Line, Path, TangentOrientation, make_path, random_closed_curve
 from omr_gym.validation import positive_float
 
-__all__ = ["STANDSTILL_STEPS", "draw_path", "episode_end", "make_env_path", "path_choices", "warn_standstill"]
+__all__ = [
+    "STANDSTILL_STEPS",
+    "draw_path",
+    "episode_end",
+    "make_env_path",
+    "path_choices",
+    "standstill_steps",
+    "warn_standstill",
+]
 
-#: Consecutive steps at u_R = 0 (5 s) after which the env warns, once, that the robot stands still.
+#: Consecutive steps at a standstill (5 s) after which the env warns, once, that the robot stands still.
 STANDSTILL_STEPS = 100
+#: A u_R of at most this fraction of u_ref counts as a standstill (0.2 mm/s at u_ref = 0.2 m/s).
+STANDSTILL_FRACTION = 1e-3
 STANDSTILL_MESSAGE = (
-    "OMRPathFollow-v0: u_R has been 0 for 100 steps, so the robot stands still and its errors never "
-    "change. A Gaussian policy on the raw Box(0, u_max) starts at u_R = 0 (its mean is 0): build the env "
-    "with action_scale='unit' (actions in [-1, 1] map onto [0, u_max]) or wrap it in RescaleAction(-1, 1). "
+    "OMRPathFollow-v0: u_R has been at most a thousandth of u_ref for 100 steps (5 s), so the robot stands still "
+    "and its errors never change (a parked policy). A Gaussian policy on the raw Box(0, u_max) starts at "
+    "u_R = 0 (its mean is 0): build the env with action_scale='unit' (actions in [-1, 1] map onto [0, u_max], "
+    "so a fresh policy drives at u_max / 2); under action_scale='unit' the policy's action sits at -1. "
     "See docs/environment.md, 'Action'."
 )
 
 
+def standstill_steps(count: Any, u_R: Any, config: EnvConfig) -> Any:
+    """The count of consecutive standstill steps after a step at u_R (m/s; a float or an (N,) array).
+
+    Warns (:func:`warn_standstill`) when a count reaches :data:`STANDSTILL_STEPS`, under either
+    action scale: the check is on u_R, not on the action.
+    """
+    still = u_R <= STANDSTILL_FRACTION * config.u_ref
+    if isinstance(count, np.ndarray):
+        count = np.where(still, count + 1, 0)
+        if np.any(count == STANDSTILL_STEPS):
+            warn_standstill()
+        return count
+    count = count + 1 if still else 0
+    if count == STANDSTILL_STEPS:
+        warn_standstill()
+    return count
+
+
 def warn_standstill() -> None:
-    """Warn (once per call site and message, through Gymnasium's logger) that u_R stayed 0."""
+    """Warn (once per call site and message, through Gymnasium's logger) that the robot stands still."""
     gym.logger.warn(STANDSTILL_MESSAGE)
 
 

@@ -23,6 +23,8 @@ __all__ = [
     "LawOutput",
     "control_law",
     "max_feasible_speed",
+    "peak_wheel_speed",
+    "pose_from_errors",
     "tracking_errors",
 ]
 
@@ -64,12 +66,24 @@ def tracking_errors(
     return c * dx + s * dy, -s * dx + c * dy, wrap_angle(theta - frame.theta_d, xp)
 
 
+def pose_from_errors(
+    frame: PathFrame, x_e: Value, y_e: Value, theta_e: Value, xp: Namespace = NUMPY
+) -> tuple[Value, Value, Value]:
+    """The inverse of Eq. 7: the pose (x, y, theta) in m, m, rad whose error in ``frame`` is (x_e, y_e, theta_e).
+
+    theta is theta_d + theta_e, unwrapped (``tracking_errors`` wraps it back).
+    """
+    c, s = xp.cos(frame.phi), xp.sin(frame.phi)
+    return frame.x + c * x_e - s * y_e, frame.y + s * x_e + c * y_e, frame.theta_d + theta_e
+
+
 class LawOutput(NamedTuple):
     """What Eq. 9 commands per unit forward velocity (multiply by u_R).
 
     k_s: virtual vehicle speed factor (s_dot = k_s u_R); u, v: body-frame velocity per unit
     u_R (Eq. 3); omega: rotational speed per unit u_R (rad/m); q1..q3: wheel speeds per
-    unit u_R (Eq. 4).
+    unit u_R (Eq. 4); peak: max_i |q_i|, the largest of them (dimensionless), which fixes
+    the peak commanded wheel speed (:func:`peak_wheel_speed`) and the largest feasible u_R.
     """
 
     k_s: Value
@@ -79,6 +93,7 @@ class LawOutput(NamedTuple):
     q1: Value
     q2: Value
     q3: Value
+    peak: Value
 
 
 def control_law(
@@ -98,14 +113,25 @@ def control_law(
     heading = frame.phi - sigma - theta  # phi - theta, with phi = phi_d - sigma (Eq. 9)
     u, v = xp.cos(heading), xp.sin(heading)
     q1, q2, q3 = wheel_speeds(u, v, omega, robot)
-    return new_named(LawOutput, (k_s, u, v, omega, q1, q2, q3))
+    peak = xp.maximum(xp.maximum(xp.abs(q1), xp.abs(q2)), xp.abs(q3))
+    return new_named(LawOutput, (k_s, u, v, omega, q1, q2, q3, peak))
 
 
-def max_feasible_speed(law: LawOutput, q_max: float, xp: Namespace = NUMPY) -> Value:
+def peak_wheel_speed(law: LawOutput, u_R: Value) -> Value:
+    """max_i |q_i| of the wheel speeds q = u_R g commanded with forward velocity u_R >= 0, in m/s.
+
+    The one definition of "the peak commanded wheel speed": it is what exceeds q_max when a
+    wheel saturates.  (For u_R >= 0, max_i |g_i u_R| and (max_i |g_i|) u_R are the same float:
+    rounding is monotone.)
+    """
+    return law.peak * u_R
+
+
+def max_feasible_speed(law: LawOutput, q_max: Value, xp: Namespace = NUMPY) -> Value:
     """Largest u_R >= 0 with every commanded |q_i| = u_R |g_i| <= q_max, in m/s.
 
     Infinite where the law commands no wheel motion at all (impossible: the translational
-    part alone has unit norm, so max_i |g_i| >= the hexagon's inradius ratio > 0).
+    part alone has unit norm, so max_i |g_i| >= the hexagon's inradius ratio > 0).  ``xp`` is
+    accepted for symmetry with the other functions; the quotient needs no namespace.
     """
-    g = xp.maximum(xp.maximum(xp.abs(law.q1), xp.abs(law.q2)), xp.abs(law.q3))
-    return q_max / g
+    return q_max / law.peak

@@ -3,40 +3,22 @@
 from __future__ import annotations
 
 import math
-from collections import deque
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 
 from omr_gym.backend import MATH
-from omr_gym.closed_loop import (
-    STANDSTILL_STEPS,
-    draw_path,
-    episode_end,
-    make_env_path,
-    path_choices,
-    warn_standstill,
-)
+from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import max_feasible_speed, tracking_errors
-from omr_gym.cost import SATURATION_TOLERANCE, stage_cost
-from omr_gym.dynamics import Advance, LawEvaluation, advance, evaluate_law
-from omr_gym.info import TRUTH_KEY, state_info, step_info, truth_info
+from omr_gym.cost import StageCost, over_limit, stage_cost
+from omr_gym.dynamics import Advance, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
+from omr_gym.info import TRUTH_KEY, state_info, step_info
 from omr_gym.observation import action_space, observation_space, observe, speed_from_action
 from omr_gym.paths import Path
-from omr_gym.perturbation import (
-    NOISE_BLOCK,
-    EpisodeDraw,
-    Wheels,
-    draw_episode,
-    lag_factors,
-    measure,
-    model_wheels,
-    over_limit,
-    plant_advance,
-)
-from omr_gym.saturation import Saturation, saturate
+from omr_gym.perturbation import PlantState, measure
+from omr_gym.saturation import saturation_function
 from omr_gym.scenarios import check_arc_length, check_reset_options, initial_state
 
 __all__ = ["EnvConfig", "OMRPathFollowEnv"]
@@ -157,41 +139,21 @@ class OMRPathFollowEnv(gym.Env):
         self.action_space = action_space(self.config)
         self._obs_low = self.observation_space.low.tolist()
         self._obs_high = self.observation_space.high.tolist()
-        self._state: tuple[float, float, float, float] | None = None  # (x, y, theta, s) in float64
-        self._ev: LawEvaluation | None = None
-        self._u_feasible = math.inf
         self._unit_actions = self.config.action_scale is ActionScale.UNIT
         self._u_max = self.config.u_max
-        self._standstill = 0  # consecutive steps with u_R = 0 (physical actions)
-        # The perturbed plant (docs/robustness.md); None in the nominal preset.
-        plant = self.config.plant
-        self._plant = None if plant.nominal else plant
-        self._lag = lag_factors(plant, self.config.dt)
-        self._in_flight: deque[float] = deque()  # the commands chosen but not yet acting, m/s
-        self._draw = EpisodeDraw((1.0, 1.0, 1.0), 1.0, self.config.robot.wheel_distance)
-        self._motor: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._noise: list[list[float]] = []  # the block of pose noise (floats: the fast path)
-        self._noise_at = 0
-        self._true_ev: LawEvaluation | None = None  # the true errors with the law at the measured state
-        self._measured: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the measured pose
-        self._truth: dict[str, Any] = {}
-
-    # ------------------------------------------------------------------ helpers
-    def _evaluate(self, state: tuple[float, float, float, float]) -> LawEvaluation:
-        robot = self.config.robot
-        x, y, theta, s = self._state = state
-        self._ev = ev = evaluate_law(x, y, theta, s, self.path, robot, self.config.gains, MATH)
-        self._u_feasible = max_feasible_speed(ev.law, robot.q_max, MATH)
-        return ev
-
-    def _observation(self, ev: LawEvaluation, theta: float, s: float) -> np.ndarray:
-        return observe(self.config, self.path, ev, theta, s, self._u_feasible, self._obs_low, self._obs_high, MATH)
-
-    def _measured_observation(self, ev: LawEvaluation, s: float) -> np.ndarray:
-        """The observation at the measured pose, with the commands in flight if asked for."""
-        cfg, theta = self.config, self._measured[2]
-        history = self._in_flight if cfg.observation is Observation.EXTENDED_HISTORY else None
-        return observe(cfg, self.path, ev, theta, s, self._u_feasible, self._obs_low, self._obs_high, MATH, history)
+        self._standstill = 0  # consecutive steps at a standstill (closed_loop.standstill_steps)
+        cfg = self.config
+        self._saturation = saturation_function(cfg.saturation, cfg.robot, cfg.priority_share)  # bound once
+        # The robot: the paper's (the identity case of every perturbation stage) or a perturbed
+        # one, whose draws, commands in flight and pose noise PlantState keeps (docs/robustness.md).
+        self._plant = None if cfg.plant.nominal else PlantState(cfg.plant, cfg.robot, cfg.dt, 1)
+        self._history = cfg.observation is Observation.EXTENDED_HISTORY and self._plant is not None
+        self._drive = ideal_drive(cfg.robot)  # the episode's wheels; a perturbed robot's are drawn at reset
+        self._state: State | None = None  # the true (x, y, theta, s), float64
+        self._measured: State | None = None  # what the robot measures (the true state when nominal)
+        self._ev: LawEvaluation | None = None  # the law at the measured state: what the robot computes
+        self._true_ev: LawEvaluation | None = None  # the same law with the true errors: what happens
+        self._u_feasible = math.inf
 
     # ------------------------------------------------------------------ API
     def reset(
@@ -205,166 +167,168 @@ class OMRPathFollowEnv(gym.Env):
             self.path = draw_path(self._choices, self._theta_d, self.np_random)
         elif self._random_path:
             self.path = make_env_path("random", self._theta_d, self.np_random)
-        x, y, theta, s = state = initial_state(self.path, self.np_random, options)
+        state = State(*initial_state(self.path, self.np_random, options))
+        self._standstill = 0
         if self._renderer is not None:
             self._renderer.new_episode()
-        if self._plant is not None:
-            return self._reset_plant(state), self._perturbed_info(at_reset=True)
-        ev = self._evaluate(state)
-        info = state_info(x, y, theta, s, ev, self._u_feasible, MATH)
-        info[TRUTH_KEY] = self._nominal_truth(info, np.zeros(3), np.zeros(3), False)  # nothing has moved yet
+        if self._plant is not None:  # after the start: a seed gives the same start under every preset
+            self._plant.reset(0, self.np_random)
+            self._drive = self._plant.drive((0.0, 0.0, 0.0), 0)
+        self._sense(state)
+        info = self._info(_at_rest())  # nothing has moved yet
         info["path"] = self.path
         if self.render_mode == "human":
             self.render()
-        return self._observation(ev, theta, s), info
+        return self._observe(), info
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
-        """Apply u_R = ``action`` (m/s) for one sampling period; returns Gymnasium's 5-tuple."""
-        if self._state is None or self._ev is None:
+        """Apply u_R = ``action`` (m/s) for one sampling period; returns Gymnasium's 5-tuple.
+
+        One path through named stages, for the paper's robot and every perturbation alike:
+        the action (:meth:`_check_action`), the actuation delay (:meth:`_actuate`), the stage
+        cost on what really happens, the plant's motion (:func:`omr_gym.dynamics.advance`
+        with the episode's :class:`~omr_gym.dynamics.Drive`), the sensing and the law at the
+        new state (:meth:`_sense`), the episode's end, the info (:meth:`_info`) and the
+        observation (:meth:`_observe`).
+        """
+        ev, true_ev = self._ev, self._true_ev
+        if ev is None or true_ev is None or self._state is None:
             raise RuntimeError("call reset() before step()")
+        cfg = self.config
         u_R = self._check_action(action)
-        if self._plant is not None:
-            return self._perturbed_step(u_R)
-        cfg, ev = self.config, self._ev
-        robot = cfg.robot
-        x, y, theta, s = self._state
-        cost = stage_cost(cfg, ev, u_R, MATH)
-        # Every strategy leaves feasible wheel speeds unchanged (tested), so the saturation
-        # function is only called when a wheel is over the limit (exactly: ``saturated``
-        # allows 1e-9 of round-off for counting, the applied speeds allow none).
-        law = ev.law
-        over = max(abs(law.q1), abs(law.q2), abs(law.q3)) * u_R > robot.q_max
-        moved = advance(x, y, theta, s, u_R, law, robot, cfg.dt, cfg.integrator, self._saturate if over else None, MATH)
-        nx, ny, nth, ns = float(moved[0]), float(moved[1]), float(moved[2]), float(moved[3])
-        new = self._evaluate((nx, ny, nth, ns))
-        off_path, path_end = episode_end(cfg, self.path, new, ns, MATH)
-        info = state_info(nx, ny, nth, ns, new, self._u_feasible, MATH)
-        info[TRUTH_KEY] = None  # its place in the key order; the dict is built from the step's arrays
-        step_info(u_R, ev, moved, cost, MATH, into=info)
-        info[TRUTH_KEY] = self._nominal_truth(info, info["wheel_speeds_applied"], info["body_velocity"], cost.saturated)
-        info["off_path"] = off_path
-        info["path_end"] = path_end
+        u_act = self._actuate(u_R)
+        cost = stage_cost(cfg, true_ev, u_act, MATH)
+        moved = self._move(u_act, ev)
+        truth = self._truth_of_step(ev, u_act, moved, cost)
+        state = self._sense(State(float(moved.x), float(moved.y), float(moved.theta), float(moved.s)))
+        assert self._true_ev is not None
+        end = episode_end(cfg, self.path, self._true_ev, state.s, MATH)
+        info = self._info(truth, u_act, ev, self._believed(ev, u_act, moved), cost)
+        info["action"] = u_R  # the u_R chosen (under a delay it acts later)
+        info["off_path"] = off_path = end[0]
+        info["path_end"] = path_end = end[1]
         if self.render_mode == "human":
             self.render()
-        obs = observe(cfg, self.path, new, nth, ns, self._u_feasible, self._obs_low, self._obs_high, MATH)
-        return obs, float(-(cost.tracking + cost.speed + cost.wheel)), bool(off_path or path_end), False, info
+        return self._observe(), -cost.total, bool(off_path or path_end), False, info
 
-    def _saturate(self, q: np.ndarray) -> np.ndarray:
-        cfg = self.config
-        return saturate(q, cfg.saturation, cfg.robot, cfg.priority_share)
+    # ------------------------------------------------------------------ stages
+    def _actuate(self, u_R: float) -> float:
+        """The u_R that acts now: ``u_R`` itself, or the one chosen d steps ago under a delay."""
+        plant = self._plant
+        if plant is None or not plant.settings.delay_steps:
+            return u_R
+        return float(plant.send(np.array((u_R,)))[0])
 
-    def _nominal_truth(
-        self, info: dict[str, Any], applied: np.ndarray, body: np.ndarray, saturated: Any
-    ) -> dict[str, Any]:
-        """``info["truth"]`` of the nominal preset: the measured keys are the true ones.
+    def _move(self, u_act: float, ev: LawEvaluation) -> Advance:
+        """The plant's motion over the step (its drive: the paper's robot's, or the episode's perturbed one)."""
+        assert self._state is not None
+        drive = self._drive
+        moved = advance(self._state, u_act, ev.law, self.config, self._saturation, drive, MATH)
+        if drive.lag is not None:  # the motors' state at the end of the step
+            m1, m2, m3 = moved.motor
+            self._drive = drive._replace(motor=(float(m1), float(m2), float(m3)))
+        return moved
 
-        A dict literal of the objects already in ``info`` and the step's applied wheel
-        speeds, body velocity and ``saturated`` (this runs at every nominal step).
-        """
-        robot = self.config.robot
-        return {
-            "pose": info["pose"],
-            "tracking_errors": info["tracking_errors"],
-            "q_max": robot.q_max,
-            "wheel_distance": robot.wheel_distance,
-            "traction": _FULL_TRACTION.copy(),  # a new object per call (Gymnasium checks it)
-            "wheel_speeds_applied": applied,
-            "wheel_speeds_motor": applied,
-            "wheel_speeds_effective": applied,
-            "body_velocity": body,
-            "saturated": saturated,
-        }
-
-    # ------------------------------------------------------------------ the perturbed plant
-    def _reset_plant(self, state: tuple[float, float, float, float]) -> np.ndarray:
-        """Draw the episode's plant (after the start state), put the robot at rest, measure."""
-        assert self._plant is not None
-        rng = self.np_random
-        self._draw = draw_episode(self._plant, self.config.robot, rng)
-        self._noise = rng.standard_normal((NOISE_BLOCK, 3)).tolist()
-        self._noise_at = 0
-        self._in_flight = deque([0.0] * self._plant.delay_steps)
-        self._motor = (0.0, 0.0, 0.0)
-        self._truth = _at_rest()
-        self._truth.update(wheel_speeds_motor=np.zeros(3), wheel_speeds_effective=np.zeros(3))
-        ev = self._evaluate_measured(state)
-        return self._measured_observation(ev, state[3])
-
-    def _evaluate_measured(self, state: tuple[float, float, float, float]) -> LawEvaluation:
-        """The law at the measured pose (the robot's view) and the true errors (the truth's)."""
-        assert self._plant is not None
-        cfg = self.config
-        x, y, theta, s = self._state = state
-        mx, my, mth = self._measured = measure(x, y, theta, self._noise[self._noise_at], self._plant)
-        self._noise_at += 1
-        if self._noise_at == NOISE_BLOCK:
-            self._noise, self._noise_at = self.np_random.standard_normal((NOISE_BLOCK, 3)).tolist(), 0
-        self._ev = ev = evaluate_law(mx, my, mth, s, self.path, cfg.robot, cfg.gains, MATH)
-        x_e, y_e, theta_e = tracking_errors(x, y, theta, ev.frame, MATH)
-        self._true_ev = ev._replace(x_e=x_e, y_e=y_e, theta_e=theta_e)
-        self._u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max, MATH)
-        return ev
-
-    def _perturbed_step(self, u_R: float) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
-        """One step of the perturbed plant (docs/robustness.md, "One perturbed step")."""
-        assert self._ev is not None and self._true_ev is not None and self._state is not None
-        cfg, ev, draw = self.config, self._ev, self._draw
-        if self._in_flight:
-            self._in_flight.append(u_R)
-            u_act = self._in_flight.popleft()
+    def _sense(self, state: State) -> State:
+        """Take the true state: measure the pose, evaluate the law there and the true errors."""
+        cfg, plant = self.config, self._plant
+        self._state = measured = state
+        if plant is not None:
+            noise = plant.noise(_FIRST, (self.np_random,))[:, 0].tolist()
+            measured = State(*measure(state.x, state.y, state.theta, noise, plant.settings), state.s)
+        self._measured = measured
+        self._ev = ev = evaluate_law(measured, self.path, cfg, MATH)
+        if plant is None:
+            self._true_ev = ev
         else:
-            u_act = u_R
-        cost = stage_cost(cfg, self._true_ev, u_act, MATH)  # the true errors: what really happens
-        sat = None if cfg.saturation is Saturation.NONE else self._saturate
-        wheels = Wheels(self._motor, self._lag, draw.limit_ratio, draw.traction, draw.wheel_distance)
-        moved = plant_advance(*self._state, u_act, ev.law, cfg.robot, cfg.dt, cfg.integrator, wheels, sat, MATH)
-        m1, m2, m3 = moved.motor
-        self._motor = (float(m1), float(m2), float(m3))
-        applied, body = model_wheels(moved.commanded, cfg.robot, sat, MATH)
-        believed = Advance(moved.x, moved.y, moved.theta, moved.s, moved.commanded, applied, body)
-        step = step_info(u_act, ev, believed, cost, MATH)
-        step["action"] = u_R
-        q_true = draw.limit_ratio * cfg.robot.q_max
-        self._truth = {
+            x_e, y_e, theta_e = tracking_errors(state.x, state.y, state.theta, ev.frame, MATH)
+            self._true_ev = ev._replace(x_e=x_e, y_e=y_e, theta_e=theta_e)
+        self._u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max, MATH)
+        return state
+
+    def _believed(self, ev: LawEvaluation, u_act: float, moved: Advance) -> Advance:
+        """The step as the controller's nominal model sees it: the paper's robot moves as it believes."""
+        if self._plant is None:
+            return moved
+        _, applied, _, _, body = drive_wheels(ev.law, u_act, self.config.robot, self._saturation, None, MATH)
+        return moved._replace(applied=applied, body=body)
+
+    def _truth_of_step(self, ev: LawEvaluation, u_act: float, moved: Advance, cost: StageCost) -> dict[str, Any]:
+        """The truth's per-step fields; the paper's robot's come from the info (:meth:`_info`)."""
+        if self._plant is None:
+            return {"saturated": cost.saturated}
+        return {
             "wheel_speeds_applied": np.array(moved.applied, dtype=float),
             "wheel_speeds_motor": np.array(moved.motor, dtype=float),
             "wheel_speeds_effective": np.array(moved.effective, dtype=float),
             "body_velocity": np.array(moved.body, dtype=float),
-            "saturated": bool(over_limit(moved.commanded, q_true, SATURATION_TOLERANCE, MATH)),
+            "saturated": bool(over_limit(ev.law, u_act, self._drive.limit_ratio * self.config.robot.q_max)),
         }
-        state = (float(moved.x), float(moved.y), float(moved.theta), float(moved.s))
-        new = self._evaluate_measured(state)
-        assert self._true_ev is not None
-        end = episode_end(cfg, self.path, self._true_ev, state[3], MATH)
-        info = self._perturbed_info(at_reset=False)
-        info.update(step)
-        info.update(end._asdict())
-        if self.render_mode == "human":
-            self.render()
-        obs = self._measured_observation(new, state[3])
-        return obs, -float(cost.total), bool(end.off_path or end.path_end), False, info
 
-    def _perturbed_info(self, at_reset: bool) -> dict[str, Any]:
-        """The state keys at the measured pose, and the truth."""
-        assert self._ev is not None and self._true_ev is not None and self._state is not None
-        x, y, theta, s = self._state
-        mx, my, mth = self._measured
-        info = state_info(mx, my, mth, s, self._ev, self._u_feasible, MATH)
-        draw, tev = self._draw, self._true_ev
-        info[TRUTH_KEY] = truth_info(
-            MATH,
-            pose=np.array((x, y, theta)),
-            tracking_errors=np.array((tev.x_e, tev.y_e, tev.theta_e)),
-            q_max=draw.limit_ratio * self.config.robot.q_max,
-            wheel_distance=draw.wheel_distance,
-            traction=np.array(draw.traction),
-            **{k: v.copy() if isinstance(v, np.ndarray) else v for k, v in self._truth.items()},
-        )
-        if at_reset:
-            info["path"] = self.path
-            if self.render_mode == "human":
-                self.render()
+    def _info(
+        self,
+        truth: dict[str, Any],
+        u_act: float | None = None,
+        ev: LawEvaluation | None = None,
+        believed: Advance | None = None,
+        cost: StageCost | None = None,
+    ) -> dict[str, Any]:
+        """The info at the measured state (the state keys), the step's keys and ``info["truth"]``.
+
+        Without a step (``cost`` None) only the state keys and the truth at rest.
+        """
+        measured, state, tev, drive = self._measured, self._state, self._true_ev, self._drive
+        assert measured is not None and state is not None and tev is not None and self._ev is not None
+        info = state_info(measured.x, measured.y, measured.theta, measured.s, self._ev, self._u_feasible, MATH)
+        info[TRUTH_KEY] = None  # its place in the key order
+        if cost is not None:
+            assert ev is not None and believed is not None and u_act is not None
+            step_info(u_act, ev, believed, cost, MATH, into=info)
+        if self._plant is None:  # the paper's robot: the measured keys are the true ones (shared, not copied)
+            pose, errors, traction = info["pose"], info["tracking_errors"], _FULL_TRACTION.copy()
+            if cost is not None:
+                applied = info["wheel_speeds_applied"]
+                truth.update(
+                    wheel_speeds_applied=applied,
+                    wheel_speeds_motor=applied,
+                    wheel_speeds_effective=applied,
+                    body_velocity=info["body_velocity"],
+                )
+        else:
+            pose = np.array((state.x, state.y, state.theta))
+            errors = np.array((tev.x_e, tev.y_e, tev.theta_e))
+            traction = np.array(drive.traction)
+        info[TRUTH_KEY] = {
+            "pose": pose,
+            "tracking_errors": errors,
+            "q_max": drive.limit_ratio * self.config.robot.q_max,
+            "wheel_distance": drive.wheel_distance,
+            "traction": traction,
+            "wheel_speeds_applied": truth["wheel_speeds_applied"],
+            "wheel_speeds_motor": truth["wheel_speeds_motor"],
+            "wheel_speeds_effective": truth["wheel_speeds_effective"],
+            "body_velocity": truth["body_velocity"],
+            "saturated": truth["saturated"],
+        }
         return info
+
+    def _observe(self) -> np.ndarray:
+        """The observation at the measured state (with the commands in flight if asked for)."""
+        measured, ev, plant = self._measured, self._ev, self._plant
+        assert measured is not None and ev is not None
+        history = plant.in_flight[0].tolist() if self._history and plant is not None else None
+        return observe(
+            self.config,
+            self.path,
+            ev,
+            measured.theta,
+            measured.s,
+            self._u_feasible,
+            self._obs_low,
+            self._obs_high,
+            MATH,
+            history,
+        )
 
     def _check_action(self, action: Any) -> float:
         if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
@@ -376,13 +340,12 @@ class OMRPathFollowEnv(gym.Env):
         # Clipped to the action space: min(max(value, low), high), written out.
         if self._unit_actions:
             value = -1.0 if -1.0 > value else value
-            return float(speed_from_action(self.config, 1.0 if 1.0 < value else value))
-        u_max = self._u_max
-        value = 0.0 if 0.0 > value else value
-        u_R = u_max if u_max < value else value
-        self._standstill = self._standstill + 1 if u_R == 0.0 else 0
-        if self._standstill == STANDSTILL_STEPS:
-            warn_standstill()
+            u_R = float(speed_from_action(self.config, 1.0 if 1.0 < value else value))
+        else:
+            u_max = self._u_max
+            value = 0.0 if 0.0 > value else value
+            u_R = u_max if u_max < value else value
+        self._standstill = standstill_steps(self._standstill, u_R, self.config)
         return u_R
 
     @property
@@ -414,11 +377,19 @@ class OMRPathFollowEnv(gym.Env):
 
 #: The nominal traction factors (copied into each info: infos share no mutable object).
 _FULL_TRACTION = np.ones(3)
+#: The single env's index in its PlantState.
+_FIRST = np.zeros(1, dtype=np.int64)
 
 
 def _at_rest() -> dict[str, Any]:
     """The truth's per-step fields at reset (nothing has moved yet), as new objects."""
-    return {"wheel_speeds_applied": np.zeros(3), "body_velocity": np.zeros(3), "saturated": False}
+    return {
+        "wheel_speeds_applied": np.zeros(3),
+        "wheel_speeds_motor": np.zeros(3),
+        "wheel_speeds_effective": np.zeros(3),
+        "body_velocity": np.zeros(3),
+        "saturated": False,
+    }
 
 
 def _scalar_action(action: Any) -> float:

@@ -11,9 +11,10 @@ Under a perturbation (docs/robustness.md) every key but ``"truth"`` holds what a
 controller on the robot can know: the measured pose and errors, what it commanded, and
 its model of the rest (the strategy and P(0) at the nominal q_max and L_w).  The true
 state and plant sit under the one key :data:`TRUTH_KEY`, for metrics; agents must not
-read it (tests/test_perturbation.py checks agents/).  In the single env ``info["truth"]``
-is a dict; in the batched env a NumPy record array of shape (N,) with the same fields
-(:data:`TRUTH_FIELDS`), so ``info["truth"]["pose"]`` works in both.
+read it (tests/test_perturbation.py checks agents/).  ``info["truth"]`` is a dict of the
+fields :data:`TRUTH_FIELDS` in both envs: values of the stated shapes in the single env,
+(N, ...) arrays in the batched env beside Gymnasium's ``"_" + field`` masks (what
+``SyncVectorEnv`` makes of the single env's dict), so ``info["truth"]["pose"]`` works in both.
 """
 
 from __future__ import annotations
@@ -31,9 +32,9 @@ __all__ = [
     "RESET_KEYS",
     "STATE_KEYS",
     "STEP_KEYS",
-    "TRUTH_DTYPE",
     "TRUTH_FIELDS",
     "TRUTH_KEY",
+    "TRUTH_NAMES",
     "EpisodeEnd",
     "InfoKey",
     "state_info",
@@ -76,8 +77,8 @@ TRUTH_FIELDS: tuple[tuple[str, tuple[int, ...], str, str], ...] = (
     ("body_velocity", (3,), "m/s, m/s, rad/s", "the true body velocity over the step"),
     ("saturated", (), "", "a commanded |q_i| exceeded the TRUE limit (relative tolerance 1e-9)"),
 )
-#: The record type of the batched env's ``info["truth"]``.
-TRUTH_DTYPE = np.dtype([(name, bool if name == "saturated" else float, shape) for name, shape, _, _ in TRUTH_FIELDS])
+#: The field names of ``info["truth"]``, in order.
+TRUTH_NAMES: tuple[str, ...] = tuple(name for name, _, _, _ in TRUTH_FIELDS)
 
 INFO_KEYS: tuple[InfoKey, ...] = (
     InfoKey("s", "m", (), "state", "arc length of the virtual vehicle (unwrapped on closed paths)"),
@@ -134,11 +135,13 @@ def step_info(
     """The ``"step"`` keys of a step, except the episode-end keys.
 
     The step has forward velocity u_R from the state where ``ev`` was evaluated, moves as
-    ``step`` and costs ``cost``; ``off_path`` and ``path_end`` (:class:`EpisodeEnd`) are
-    known only at the next state.  ``into``: a dict to add the keys to, in order, and return
-    (the single env's info: no second dict to copy from); None for a new dict.
+    ``step`` (on a perturbed robot: with the wheel speeds and body velocity the controller
+    believes, its nominal model's) and costs ``cost``; ``off_path`` and ``path_end``
+    (:class:`EpisodeEnd`) are known only at the next state.  ``into``: a dict to add the keys
+    to, in order, and return (the single env's info: no second dict to copy from); None for a
+    new dict.
     """
-    commanded, applied, body = step[4:]  # unpacked: cheaper than three named look-ups per step
+    _, _, _, _, commanded, applied, _, _, body = step  # unpacked: cheaper than named look-ups per step
     u, v, _ = body
     keys: dict[str, Any] = {} if into is None else into
     keys["wheel_speeds_commanded"] = xp.stack(commanded)
@@ -154,17 +157,16 @@ def step_info(
     return keys
 
 
-def truth_info(xp: Namespace = NUMPY, **values: Any) -> Any:
+def truth_info(masks: np.ndarray | None = None, **values: Any) -> dict[str, Any]:
     """``info["truth"]`` from its :data:`TRUTH_FIELDS` given by name.
 
     Args:
-        xp: ``MATH`` (the single env): a dict of the values as given; ``NUMPY`` (the batched
-            env): a record array of shape (N,) with dtype :data:`TRUTH_DTYPE`.
-        **values: every field of :data:`TRUTH_FIELDS`, shapes as listed (with a leading N).
+        masks: None in the single env; in the batched env the (N,) boolean array to give
+            every field as its ``"_" + field`` mask (Gymnasium's vector-info convention).
+        **values: every field of :data:`TRUTH_FIELDS`, shapes as listed (with a leading N in
+            the batched env).
     """
-    if xp.name == "math":
+    if masks is None:
         return values
-    out = np.empty(len(values["pose"]), TRUTH_DTYPE)
-    for name, value in values.items():
-        out[name] = value
-    return out
+    values.update({"_" + name: masks for name in TRUTH_NAMES})
+    return values

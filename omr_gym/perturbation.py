@@ -19,24 +19,25 @@ the same start under every preset): at each reset five uniforms u in [0, 1) (tra
 wheels 1-3, battery, geometry) and a block of :data:`NOISE_BLOCK` x 3 standard normals;
 a new block whenever one is used up.  The nominal settings draw nothing.
 
-All maths here works on floats (``xp=MATH``, the single env) and on (N,) arrays
-(``xp=NUMPY``, the batched env), so both envs run the same code.
+The plant's step itself is :func:`omr_gym.dynamics.advance` with the robot's
+:class:`~omr_gym.dynamics.Drive` (the nominal robot is its identity case); what a perturbed
+robot keeps between steps (the episode's draws, the commands in flight, the pose noise) is
+:class:`PlantState`, which both envs use (the single env as N = 1).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from omr_gym.backend import NUMPY, Namespace, Value
+from omr_gym.backend import Value
 from omr_gym.choices import Choice
-from omr_gym.control_law import LawOutput
-from omr_gym.dynamics import Integrator, integrate
-from omr_gym.robot import RobotParams, body_from_wheels
+from omr_gym.dynamics import Drive
+from omr_gym.robot import RobotParams
 from omr_gym.validation import as_dataclass, non_negative_float, non_negative_int
 
 __all__ = [
@@ -46,24 +47,17 @@ __all__ = [
     "EpisodeDraw",
     "Perturbation",
     "PerturbationPreset",
-    "PlantAdvance",
-    "Wheels",
+    "PlantState",
     "draw_episode",
     "lag_factors",
     "make_perturbation",
     "measure",
-    "model_wheels",
-    "over_limit",
-    "plant_advance",
 ]
 
 #: Rows of pose noise drawn at once (per reset and whenever used up): 64 steps, 3.2 s.
 NOISE_BLOCK = 64
 #: Largest actuation delay accepted, in steps (1 s at the paper's 0.05 s).
 MAX_DELAY_STEPS = 20
-
-#: Three backend-generic values: wheel speeds (q1, q2, q3) or a body velocity (u, v, omega).
-Triple = tuple[Value, Value, Value]
 
 
 @dataclass(frozen=True)
@@ -231,132 +225,6 @@ def measure(x: Value, y: Value, theta: Value, noise: Any, settings: Perturbation
     return x + sp * noise[0], y + sp * noise[1], theta + sh * noise[2]
 
 
-class Wheels(NamedTuple):
-    """The plant's wheels for one step (floats, or (N,) arrays in the batched env).
-
-    Attributes:
-        motor: the wheel speeds at the start of the step in m/s (the motors' state).
-        lag: (a, b) = (exp(-Delta / tau), (1 - a) tau / Delta) of :func:`lag_factors`, or
-            None when the wheels follow the command at once.
-        limit_ratio: true q_max / nominal q_max.
-        traction: the three traction factors.
-        wheel_distance: the true L_w in m.
-    """
-
-    motor: Triple
-    lag: tuple[float, float] | None
-    limit_ratio: Value
-    traction: Triple
-    wheel_distance: Value
-
-
-class PlantAdvance(NamedTuple):
-    """One step of the perturbed robot (:func:`plant_advance`), in m/s unless stated.
-
-    Attributes:
-        x, y, theta, s: the next true pose (m, m, rad) and the virtual vehicle's arc length (m).
-        commanded: wheel speeds the law commands (law at the measured state times the u_R acting).
-        applied: after the saturation strategy at the TRUE limit (what the driver outputs).
-        motor: the wheel speeds at the end of the step (the next motor state).
-        effective: the ground speeds: the mean wheel speed over the step times the traction.
-        body: the true body velocity (u, v, omega) from the effective speeds, true geometry.
-    """
-
-    x: Value
-    y: Value
-    theta: Value
-    s: Value
-    commanded: Triple
-    applied: Triple
-    motor: Triple
-    effective: Triple
-    body: Triple
-
-
-def plant_advance(
-    x: Value,
-    y: Value,
-    theta: Value,
-    s: Value,
-    u_R: Value,
-    law: LawOutput,
-    robot: RobotParams,
-    dt: float,
-    integrator: Integrator,
-    wheels: Wheels,
-    saturation: Callable[[np.ndarray], np.ndarray] | None,
-    xp: Namespace = NUMPY,
-) -> PlantAdvance:
-    """One sampling period of the perturbed plant (docs/robustness.md, "One perturbed step").
-
-    Args:
-        x: the true x position in m at the sampling instant (y, theta alike).
-        y: the true y position in m.
-        theta: the true heading in rad.
-        s: the virtual vehicle's arc length in m.
-        u_R: the forward velocity acting now (the one chosen d steps ago), m/s.
-        law: the law per unit u_R at the MEASURED state.
-        robot: the nominal geometry and limit (what the law and the strategy know).
-        dt: the sampling period in s.
-        integrator: how the pose moves under the held body velocity.
-        wheels: the plant's wheels (:class:`Wheels`).
-        saturation: the strategy at the nominal limit (NumPy); None for no limit.
-        xp: the backend namespace.
-    """
-    commanded = (law.q1 * u_R, law.q2 * u_R, law.q3 * u_R)
-    applied = _at_limit(commanded, wheels.limit_ratio, robot.q_max, saturation, xp)
-    if wheels.lag is None:
-        motor = mean = applied
-    else:
-        motor, mean = _motor_response(wheels.motor, applied, *wheels.lag)
-    t1, t2, t3 = wheels.traction
-    effective = (t1 * mean[0], t2 * mean[1], t3 * mean[2])
-    body = _body_velocity(effective, robot, wheels.wheel_distance)
-    nx, ny, nth = integrate(x, y, theta, body, dt, integrator, xp)
-    return PlantAdvance(nx, ny, nth, s + dt * law.k_s * u_R, commanded, applied, motor, effective, body)
-
-
-def _at_limit(
-    q: Triple, ratio: Value, q_max: float, saturation: Callable[[np.ndarray], np.ndarray] | None, xp: Namespace
-) -> Triple:
-    """The strategy at the true limit r q_max: r sat(q / r) (every strategy is homogeneous).
-
-    Commands within the true limit pass unchanged (as every strategy leaves them), which
-    spares the single env the NumPy call on most steps; the batched env selects the same.
-    """
-    if saturation is None:
-        return q
-    peak = xp.maximum(xp.maximum(xp.abs(q[0]), xp.abs(q[1])), xp.abs(q[2]))
-    within = peak <= ratio * q_max
-    if xp.name == "math" and within:
-        return q
-    r = np.asarray(ratio, dtype=float)[..., None]
-    stacked = np.stack(np.broadcast_arrays(*q), axis=-1)
-    out = np.where(np.asarray(within)[..., None], stacked, saturation(stacked / r) * r)
-    return out[..., 0], out[..., 1], out[..., 2]
-
-
-def _motor_response(start: Triple, target: Triple, a: float, b: float) -> tuple[Triple, Triple]:
-    """Exact zero-order hold of tau q_dot = q* - q over one step: the end speeds and the means.
-
-    q(Delta) = q* + (q0 - q*) a and the mean over the step is q* + (q0 - q*) b, with
-    a = exp(-Delta / tau) and b = (1 - a) tau / Delta (:func:`lag_factors`).
-    """
-    (s1, s2, s3), (q1, q2, q3) = start, target
-    end = (q1 + (s1 - q1) * a, q2 + (s2 - q2) * a, q3 + (s3 - q3) * a)
-    mean = (q1 + (s1 - q1) * b, q2 + (s2 - q2) * b, q3 + (s3 - q3) * b)
-    return end, mean
-
-
-def _body_velocity(q: Triple, robot: RobotParams, wheel_distance: Value) -> Triple:
-    """P(0) of Eq. 6 for the true wheel distance (u and v do not depend on L_w)."""
-    c, s = math.cos(robot.wheel_angle), math.sin(robot.wheel_angle)
-    q1, q2, q3 = q
-    u = (q1 - q2) / (2.0 * c)
-    v = (q1 + q2 - 2.0 * q3) / (2.0 * (1.0 + s))
-    return u, v, (q3 + v) / wheel_distance
-
-
 def lag_factors(settings: Perturbation, dt: float) -> tuple[float, float] | None:
     """(a, b) = (exp(-Delta / tau), (1 - a) tau / Delta) for the motor lag; None when tau = 0."""
     tau = settings.motor_time_constant
@@ -366,32 +234,75 @@ def lag_factors(settings: Perturbation, dt: float) -> tuple[float, float] | None
     return a, (1.0 - a) * tau / dt
 
 
-def model_wheels(
-    commanded: Triple,
-    robot: RobotParams,
-    saturation: Callable[[np.ndarray], np.ndarray] | None,
-    xp: Namespace = NUMPY,
-) -> tuple[Triple, Triple]:
-    """What the controller believes was applied: the strategy at the nominal limit and its P(0).
+class PlantState:
+    """What N perturbed robots keep between steps: the episode's draws, the commands in flight, the pose noise.
 
-    Returns:
-        The wheel speeds after the strategy at the nominal q_max and the body velocity that
-        nominal P(0) (Eq. 6) gives for them; the info keys ``wheel_speeds_applied`` and
-        ``body_velocity`` of a perturbed env.  As in the nominal single env, the strategy
-        is only called on floats when a wheel is over q_max (feasible speeds pass unchanged).
+    Both envs hold one (the single env with N = 1); the motors' state is part of the envs'
+    :class:`~omr_gym.dynamics.Drive`, like the pose.
+
+    Args:
+        settings: the perturbation in effect (``EnvConfig.plant``), not nominal.
+        robot: the nominal robot.
+        dt: the sampling period in s.
+        n: the number of sub-envs.
+
+    Attributes:
+        in_flight: (N, d) the commands chosen and not yet acting, m/s, the next to act first.
+        traction: (3, N) each wheel's traction factor of the episode.
+        limit_ratio: (N,) true q_max / nominal q_max of the episode.
+        wheel_distance: (N,) the true L_w of the episode, m.
+        lag: the motor lag's factors (:func:`lag_factors`), or None.
     """
-    applied = commanded
-    if saturation is not None and (xp.name != "math" or over_limit(commanded, robot.q_max, 0.0, xp)):
-        q = saturation(np.stack(np.broadcast_arrays(*commanded), axis=-1))
-        applied = (q[..., 0], q[..., 1], q[..., 2])
-    return applied, body_from_wheels(*applied, robot)
 
+    def __init__(self, settings: Perturbation, robot: RobotParams, dt: float, n: int) -> None:
+        self.settings, self.robot = settings, robot
+        self.lag = lag_factors(settings, dt)
+        self.in_flight = np.zeros((n, settings.delay_steps))
+        self.traction = np.ones((3, n))
+        self.limit_ratio = np.ones(n)
+        self.wheel_distance = np.full(n, robot.wheel_distance)
+        self._noise = np.zeros((n, NOISE_BLOCK, 3))
+        self._noise_at = np.zeros(n, dtype=np.int64)
 
-def over_limit(commanded: Triple, q_max: Value, tolerance: float, xp: Namespace = NUMPY) -> Value:
-    """Whether a commanded |q_i| exceeds ``q_max`` (m/s) by more than ``tolerance`` (relative).
+    def reset(self, i: int, rng: np.random.Generator) -> None:
+        """Sub-env i's robot for a new episode: five uniforms, then a block of noise, from ``rng``; at rest."""
+        draw = draw_episode(self.settings, self.robot, rng)
+        self.traction[:, i] = draw.traction
+        self.limit_ratio[i], self.wheel_distance[i] = draw.limit_ratio, draw.wheel_distance
+        self._noise[i] = rng.standard_normal((NOISE_BLOCK, 3))
+        self._noise_at[i] = 0
+        self.in_flight[i] = 0.0
 
-    The envs pass :data:`omr_gym.cost.SATURATION_TOLERANCE`, as for ``info["saturated"]``.
-    """
-    q1, q2, q3 = commanded
-    peak = xp.maximum(xp.maximum(xp.abs(q1), xp.abs(q2)), xp.abs(q3))
-    return peak > q_max * (1.0 + tolerance)
+    def send(self, u_R: np.ndarray) -> np.ndarray:
+        """Queue the commands ``u_R`` (N,) in m/s; returns the ones acting now (``u_R`` itself without a delay)."""
+        queue = self.in_flight
+        if not queue.shape[1]:
+            return u_R
+        acting = queue[:, 0].copy()
+        queue[:, :-1] = queue[:, 1:]
+        queue[:, -1] = u_R
+        return acting
+
+    def noise(self, indices: np.ndarray, rngs: Sequence[np.random.Generator | None]) -> np.ndarray:
+        """The next pose-noise row (3 standard normals) of each sub-env in ``indices``, as (3, len(indices)).
+
+        A sub-env that used up its block draws a new one from its generator ``rngs[i]`` at once.
+        """
+        rows = self._noise[indices, self._noise_at[indices]].T
+        self._noise_at[indices] += 1
+        for i in indices[self._noise_at[indices] == NOISE_BLOCK]:
+            rng = rngs[i]
+            assert rng is not None
+            self._noise[i], self._noise_at[i] = rng.standard_normal((NOISE_BLOCK, 3)), 0
+        return rows
+
+    def drive(self, motor: tuple[Value, Value, Value], i: int | None = None) -> Drive:
+        """The episode's :class:`~omr_gym.dynamics.Drive` with the motors at ``motor``.
+
+        Arrays of every sub-env, or sub-env ``i``'s as floats.
+        """
+        if i is None:
+            t = self.traction
+            return Drive(motor, self.lag, self.limit_ratio, (t[0], t[1], t[2]), self.wheel_distance)
+        t1, t2, t3 = self.traction[:, i].tolist()
+        return Drive(motor, self.lag, float(self.limit_ratio[i]), (t1, t2, t3), float(self.wheel_distance[i]))

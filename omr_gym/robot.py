@@ -97,12 +97,18 @@ def wheel_speeds(u: Value, v: Value, omega: Value, params: RobotParams) -> tuple
     return (c * u + s * v + L * omega, -c * u + s * v + L * omega, -v + L * omega)
 
 
-def body_from_wheels(q1: Value, q2: Value, q3: Value, params: RobotParams) -> tuple[Value, Value, Value]:
-    """Eq. 6 without the rotation, component-wise: body velocities (u, v, omega) = P(0) q."""
+def body_from_wheels(
+    q1: Value, q2: Value, q3: Value, params: RobotParams, wheel_distance: Value = None
+) -> tuple[Value, Value, Value]:
+    """Eq. 6 without the rotation, component-wise: body velocities (u, v, omega) = P(0) q.
+
+    ``wheel_distance``: the L_w in m of the robot that moves (a real robot's may differ from
+    the nominal one); None takes ``params.wheel_distance``.  u and v do not depend on it.
+    """
     c, s, L = params._wheel_terms
     u = (q1 - q2) / (2.0 * c)
     v = (q1 + q2 - 2.0 * q3) / (2.0 * (1.0 + s))
-    omega = (q3 + v) / L
+    omega = (q3 + v) / (L if wheel_distance is None else wheel_distance)
     return u, v, omega
 
 

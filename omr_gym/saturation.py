@@ -25,14 +25,16 @@ kept (alpha, beta >= 0).  p = 0 gives rotation priority, p = 1 full translation 
 
 from __future__ import annotations
 
-import math
+import functools
+from collections.abc import Callable
 
 import numpy as np
 
 from omr_gym.choices import Choice
 from omr_gym.robot import RobotParams, wheels_to_body_matrix
+from omr_gym.validation import unit_interval
 
-__all__ = ["Saturation", "clip", "priority", "saturate", "scale"]
+__all__ = ["Saturation", "clip", "priority", "saturate", "saturation_function", "scale"]
 
 
 class Saturation(Choice):
@@ -57,9 +59,13 @@ def scale(q: np.ndarray, q_max: float) -> np.ndarray:
 
 def priority(q: np.ndarray, q_max: float, robot: RobotParams, share: float) -> np.ndarray:
     """TP (Section 4.4) with minimum translational share ``share``: see the module docstring."""
+    return _priority(q, q_max, wheels_to_body_matrix(robot)[2], robot.wheel_distance, share)
+
+
+def _priority(q: np.ndarray, q_max: float, omega_row: np.ndarray, wheel_distance: float, share: float) -> np.ndarray:
+    """TP with omega = ``omega_row`` . q (the last row of P(0), computed once by the caller)."""
     q = np.asarray(q, dtype=float)
-    omega = q @ wheels_to_body_matrix(robot)[2]
-    q_r = robot.wheel_distance * omega  # (...,), the same on every wheel
+    q_r = wheel_distance * (q @ omega_row)  # (...,), the same on every wheel
     q_t = q - q_r[..., None]
     a_t = np.max(np.abs(q_t), axis=-1)
     alpha0 = np.minimum(1.0, _ratio(share * q_max, a_t))
@@ -81,15 +87,31 @@ def _ratio(numerator: np.ndarray | float, denominator: np.ndarray) -> np.ndarray
         return np.divide(num, denominator, out=np.full(np.shape(denominator), np.inf), where=denominator > 0.0)
 
 
-def saturate(q: np.ndarray, strategy: Saturation | str, robot: RobotParams, share: float = 0.5):
-    """Applied wheel speeds for commanded ``q`` (..., 3) under ``strategy``."""
+def saturation_function(
+    strategy: Saturation | str, robot: RobotParams, share: float = 0.5
+) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The strategy as one function of the commanded speeds q (..., 3) at ``robot.q_max``, bound once.
+
+    None for ``"none"`` (the commanded speeds are applied).  The envs bind it at construction,
+    so nothing is parsed or checked per step.
+
+    Raises:
+        ValueError: an unknown strategy or a share outside [0, 1].
+    """
     strategy = Saturation.parse(strategy)
+    q_max = robot.q_max
     if strategy is Saturation.NONE:
-        return q
+        return None
     if strategy is Saturation.CLIP:
-        return clip(q, robot.q_max)
+        return functools.partial(clip, q_max=q_max)
     if strategy is Saturation.SCALE:
-        return scale(q, robot.q_max)
-    if not (math.isfinite(share) and 0.0 <= share <= 1.0):
-        raise ValueError(f"priority_share must lie in [0, 1], got {share!r}")
-    return priority(q, robot.q_max, robot, share)
+        return functools.partial(scale, q_max=q_max)
+    share = unit_interval("priority_share", share)
+    row = wheels_to_body_matrix(robot)[2]
+    return functools.partial(_priority, q_max=q_max, omega_row=row, wheel_distance=robot.wheel_distance, share=share)
+
+
+def saturate(q: np.ndarray, strategy: Saturation | str, robot: RobotParams, share: float = 0.5) -> np.ndarray:
+    """Applied wheel speeds for commanded ``q`` (..., 3) under ``strategy`` (see :func:`saturation_function`)."""
+    function = saturation_function(strategy, robot, share)
+    return q if function is None else function(q)

@@ -21,7 +21,7 @@ from omr_gym.guard import guard_speed
 from omr_gym.info import INFO_KEYS, STATE_KEYS
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
-__all__ = ["SB3VecEnv", "SB3WheelLimitGuard", "vec_indices"]
+__all__ = ["SB3VecEnv", "SB3WheelLimitGuard", "sub_env", "vec_indices"]
 
 #: Keys of the env's info that SB3VecEnv can copy into its per-env info dicts.
 COPYABLE_KEYS = tuple(k.name for k in INFO_KEYS if k.when != "reset")
@@ -93,7 +93,7 @@ class SB3VecEnv(VecEnv):
         if any(o != options for o in self._options):
             raise ValueError("SB3VecEnv applies one set of reset options to every sub-env")
         obs, infos = self.venv.reset(seed=seeds, options=options or None)
-        self.reset_infos = [{k: infos[k][i] for k in (*STATE_KEYS, "path")} for i in range(self.num_envs)]
+        self.reset_infos = [{k: sub_env(infos[k], i) for k in (*STATE_KEYS, "path")} for i in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
         self._returns[:] = 0.0
@@ -111,11 +111,10 @@ class SB3VecEnv(VecEnv):
         out: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         final = infos.get("final_info", {})
         for key in self.info_keys:
-            values: Any = infos.get(key)  # absent when every sub-env has just been reset
-            if key in final:  # a finished episode's last step
-                values = final[key] if values is None else np.where(_column(dones, values), final[key], values)
-            for i, v in enumerate(values):
-                out[i][key] = v
+            now: Any = infos.get(key)  # absent when every sub-env has just been reset
+            last: Any = final.get(key)  # a finished episode's last step
+            for i in range(self.num_envs):
+                out[i][key] = sub_env(last if last is not None and (dones[i] or now is None) else now, i)
         self._returns += rewards
         self._lengths += 1
         elapsed = round(time.perf_counter() - self._t0, 6)
@@ -209,8 +208,11 @@ class SB3WheelLimitGuard(VecEnvWrapper):
         return self.venv.step_wait()
 
 
-def _column(mask: np.ndarray, values: np.ndarray) -> np.ndarray:
-    return mask.reshape(mask.shape + (1,) * (np.ndim(values) - 1))
+def sub_env(value: Any, i: int) -> Any:
+    """Sub-env i's entry of a batched info value (a nested dict, such as ``info["truth"]``, field by field)."""
+    if isinstance(value, dict):
+        return {k: sub_env(v, i) for k, v in value.items() if not k.startswith("_")}
+    return value[i]
 
 
 def vec_indices(indices: int | Iterable[int] | None, num_envs: int) -> list[int]:

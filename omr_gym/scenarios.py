@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from omr_gym.backend import MATH
-from omr_gym.paths import Path
+from omr_gym.control_law import pose_from_errors
+from omr_gym.paths import Path, PathFrame
 from omr_gym.validation import finite_float
 
 __all__ = [
@@ -28,6 +29,7 @@ __all__ = [
     "Scenario",
     "check_arc_length",
     "check_reset_options",
+    "float_frame",
     "initial_state",
 ]
 
@@ -132,6 +134,12 @@ def _pose(value: Any) -> tuple[float, float, float]:
     return float(p[0]), float(p[1]), float(p[2])
 
 
+def float_frame(path: Path, s: float) -> PathFrame:
+    """The path's frame at arc length s (m) as floats, evaluated as the batched env evaluates it (NumPy)."""
+    x, y, phi, kappa, theta_d, dtheta_d = (float(v) for v in path.frame(np.array(s)))
+    return PathFrame(x, y, phi, kappa, theta_d, dtheta_d)
+
+
 def check_arc_length(options: dict[str, Any], path: Path) -> None:
     """Refuse an ``options["s"]`` outside [0, L] on an open path (``ValueError``)."""
     if "s" in options and not path.closed and not 0.0 <= options["s"] <= path.length:
@@ -156,10 +164,9 @@ def initial_state(path: Path, rng: np.random.Generator, options: dict[str, Any])
         s0 = float(rng.uniform(0.0, L if path.closed else 0.3 * L))  # drawn always: same stream
         if "s" in options:  # the random error is drawn around the arc length asked for
             s0 = options["s"]
-        f = path.frame(np.array(s0))
+        frame = float_frame(path, s0)
         ex, ey, et = (rng.uniform(-w, w) for w in RANDOM_START.values())
-        c, sn = math.cos(float(f.phi)), math.sin(float(f.phi))
-        pose = (float(f.x) + c * ex - sn * ey, float(f.y) + sn * ex + c * ey, float(f.theta_d) + et)
+        pose = pose_from_errors(frame, ex, ey, et, MATH)
     if "s" in options:
         s0 = options["s"]
     if "pose" in options:

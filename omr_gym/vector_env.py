@@ -26,17 +26,20 @@ Autoreset (``autoreset_mode``, also in ``metadata["autoreset_mode"]``), Gymnasiu
 - ``"same-step"`` (what Stable-Baselines3 needs; :class:`omr_gym.sb3.SB3VecEnv` switches
   to it): the step that ends sub-env i also resets it: the returned observation is the
   first one of its next episode, ``infos["final_obs"][i]`` is the last observation of the
-  finished one and ``infos["final_info"]`` holds that step's info (each key masked by
-  ``"_" + key``, Gymnasium's convention).  No action is wasted on a reset step.
+  finished one (an object array, None for the others) and ``infos["final_info"]`` holds
+  that step's info (each key masked by ``"_" + key``, Gymnasium's convention).  No action
+  is wasted on a reset step.
 
 Both are checked in lockstep against Gymnasium's ``SyncVectorEnv`` in the same mode
 (tests/test_autoreset.py).  This module imports neither SB3 nor torch.
 
 Info keys are those of the single env, stacked: ``(N,)`` arrays for scalars and ``(N, 3)``
-for ``pose``, ``tracking_errors``, ``wheel_speeds_*`` and ``body_velocity``.  The per-step
-keys (``saturated``, ``cost_tracking``, ...) of an env that was just reset are masked out at
-the top level (they are in ``final_info``); ``"path"`` (an object array of ``Path``) is
-given for the envs that were reset.
+for ``pose``, ``tracking_errors``, ``wheel_speeds_*`` and ``body_velocity``;
+``info["truth"]`` is a dict of such arrays with their masks.  The per-step keys
+(``saturated``, ``cost_tracking``, ...) of an env that was just reset are masked out at the
+top level (in same-step mode they are in ``final_info``); ``"path"`` (an object array of
+``Path``) is given for the envs that were reset.  A masked-out slot holds what Gymnasium's
+``SyncVectorEnv`` holds there: 0 (False) in numeric arrays, None in object arrays.
 
 Paths: ``path`` is one path spec for every sub-env (as in the single env), or ``paths`` a
 sequence of N specs, one per sub-env (for mixtures of paths).  With ``"random"`` each
@@ -55,32 +58,16 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from omr_gym.backend import NUMPY
-from omr_gym.closed_loop import (
-    STANDSTILL_STEPS,
-    draw_path,
-    episode_end,
-    make_env_path,
-    path_choices,
-    warn_standstill,
-)
+from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import LawOutput, max_feasible_speed, tracking_errors
-from omr_gym.cost import SATURATION_TOLERANCE, stage_cost
-from omr_gym.dynamics import Advance, LawEvaluation, advance, evaluate_law
+from omr_gym.cost import over_limit, stage_cost
+from omr_gym.dynamics import Drive, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
 from omr_gym.info import STATE_KEYS, STEP_KEYS, TRUTH_KEY, state_info, step_info, truth_info
 from omr_gym.observation import action_space, observation_space, observe, speed_from_action
 from omr_gym.paths import Path, PathFrame
-from omr_gym.perturbation import (
-    NOISE_BLOCK,
-    Wheels,
-    draw_episode,
-    lag_factors,
-    measure,
-    model_wheels,
-    over_limit,
-    plant_advance,
-)
-from omr_gym.saturation import Saturation, saturate
+from omr_gym.perturbation import PlantState, measure
+from omr_gym.saturation import saturation_function
 from omr_gym.scenarios import check_arc_length, check_reset_options, initial_state
 from omr_gym.validation import non_negative_int, positive_int
 
@@ -146,18 +133,31 @@ class OMRPathFollowVectorEnv(VectorEnv):
         self._x, self._y, self._theta, self._s = (np.zeros(n) for _ in range(4))
         self._steps = np.zeros(n, dtype=np.int64)
         self._ev = _empty_evaluation(n)
+        self._ev_shared = False  # whether self._ev's arrays are an evaluation's own (copy before writing)
         self._u_feasible = np.zeros(n)
         self._off_path = np.zeros(n, dtype=bool)
         self._path_end = np.zeros(n, dtype=bool)
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), dtype=np.float32)
         self._all = np.ones(n, dtype=bool)
         self._all.setflags(write=False)
+        self._all_masks = {"_" + k: self._all for k in (*STATE_KEYS, *STEP_KEYS)}
         self._started = False
-        self._standstill = np.zeros(n, dtype=np.int64)  # consecutive steps at u_R = 0
+        self._standstill = np.zeros(n, dtype=np.int64)  # consecutive steps at a standstill
         self._autoreset = np.zeros(n, dtype=bool)  # next-step mode: sub-envs to reset at the next step
-        self._init_plant(n)
+        cfg = self.config
+        self._saturation = saturation_function(cfg.saturation, cfg.robot, cfg.priority_share)  # bound once
+        # The robots: the paper's (the identity case of every perturbation stage), or perturbed
+        # ones, whose draws, commands in flight and pose noise PlantState keeps (docs/robustness.md).
+        self._plant = None if cfg.plant.nominal else PlantState(cfg.plant, cfg.robot, cfg.dt, n)
+        self._history = cfg.observation is Observation.EXTENDED_HISTORY and self._plant is not None
+        self._motor = np.zeros((3, n))  # the motors' wheel speeds (a perturbed robot with a lag)
+        self._measured = np.zeros((3, n))  # the measured (x, y, theta) of a perturbed robot
+        self._true_errors = np.zeros((3, n))  # its true (x_e, y_e, theta_e)
+        # The truth's per-step fields (applied, motor, effective, body: (N, 3); saturated: (N,)).
+        self._truth_step: dict[str, np.ndarray] = {k: np.zeros((n, 3)) for k in _TRUTH_WHEELS}
+        self._truth_step["saturated"] = np.zeros(n, dtype=bool)
+        self._nominal_truth = _constant_truth(cfg.robot.q_max, cfg.robot.wheel_distance, n)
 
-    # ------------------------------------------------------------------ helpers
     def _build_paths(self, specs: list[Any]) -> list[Path]:
         """One Path per sub-env; equal specs share one Path object (the law is evaluated once per object)."""
         if len(specs) != self.num_envs:
@@ -178,47 +178,15 @@ class OMRPathFollowVectorEnv(VectorEnv):
             out.append(built[key])
         return out
 
-    def _init_plant(self, n: int) -> None:
-        """The perturbed plant's per-sub-env state (docs/robustness.md); unused when nominal."""
-        plant = self.config.plant
-        self._plant = None if plant.nominal else plant
-        self._lag = lag_factors(plant, self.config.dt)
-        self._in_flight = np.zeros((n, plant.delay_steps))  # commands chosen, not yet acting, m/s
-        self._traction = np.ones((3, n))
-        self._limit_ratio = np.ones(n)
-        self._wheel_distance = np.full(n, self.config.robot.wheel_distance)
-        self._motor = np.zeros((3, n))
-        self._noise = np.zeros((n, NOISE_BLOCK, 3))
-        self._noise_at = np.zeros(n, dtype=np.int64)
-        self._measured = np.zeros((3, n))  # measured (x, y, theta)
-        self._true_errors = np.zeros((3, n))
-        # The truth's per-step fields (applied, motor, effective, body: (N, 3); saturated: (N,)).
-        self._truth_step: dict[str, np.ndarray] = {k: np.zeros((n, 3)) for k in _TRUTH_WHEELS}
-        self._truth_step["saturated"] = np.zeros(n, dtype=bool)
-
-    def _reset_plant(self, i: int, rng: np.random.Generator) -> None:
-        """Sub-env i's plant for a new episode, drawn as the single env draws it; at rest."""
-        assert self._plant is not None
-        draw = draw_episode(self._plant, self.config.robot, rng)
-        self._traction[:, i] = draw.traction
-        self._limit_ratio[i], self._wheel_distance[i] = draw.limit_ratio, draw.wheel_distance
-        self._noise[i] = rng.standard_normal((NOISE_BLOCK, 3))
-        self._noise_at[i] = 0
-        self._in_flight[i] = 0.0
-        self._motor[:, i] = 0.0
-
-    def _measure(self, indices: np.ndarray) -> None:
-        """Measured poses of the sub-envs ``indices``: one noise row each, a new block when used up."""
-        assert self._plant is not None
-        rows = self._noise[indices, self._noise_at[indices]].T
+    def _sense(self, indices: np.ndarray) -> None:
+        """The measured poses of the sub-envs ``indices`` (a perturbed robot's noise; nothing on the paper's robot)."""
+        plant = self._plant
+        if plant is None:
+            return
+        rows = plant.noise(indices, self.rngs)
         self._measured[:, indices] = measure(
-            self._x[indices], self._y[indices], self._theta[indices], rows, self._plant
+            self._x[indices], self._y[indices], self._theta[indices], rows, plant.settings
         )
-        self._noise_at[indices] += 1
-        for i in indices[self._noise_at[indices] == NOISE_BLOCK]:
-            rng = self.rngs[i]
-            assert rng is not None
-            self._noise[i], self._noise_at[i] = rng.standard_normal((NOISE_BLOCK, 3)), 0
 
     def _regroup(self) -> None:
         """Sub-env indices per distinct Path object (a slice when one path serves all)."""
@@ -233,40 +201,40 @@ class OMRPathFollowVectorEnv(VectorEnv):
         return [(p, np.array(idx)) for p, idx in groups.values()]
 
     def _evaluate(self, groups: Groups) -> None:
-        """Law, feasible speed, observation and episode end at the current state."""
-        cfg = self.config
-        if self._plant is not None:
-            self._evaluate_measured(groups)
-            return
+        """The law at the measured state, the true errors, the feasible speed, the observation and the episode end."""
+        cfg, plant = self.config, self._plant
         for path, idx in groups:
-            x, y, theta, s = self._x[idx], self._y[idx], self._theta[idx], self._s[idx]
-            ev = evaluate_law(x, y, theta, s, path, cfg.robot, cfg.gains)
-            u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max)
-            for dst, src in zip(_fields(self._ev), _fields(ev), strict=True):
-                dst[idx] = src
-            self._u_feasible[idx] = u_feasible
-            self._obs[idx] = observe(cfg, path, ev, theta, s, u_feasible, self._low, self._high)
-            self._off_path[idx], self._path_end[idx] = episode_end(cfg, path, ev, s)
-
-    def _evaluate_measured(self, groups: Groups) -> None:
-        """The perturbed :meth:`_evaluate`: the law at the measured pose, the true errors kept."""
-        cfg = self.config
-        for path, idx in groups:
-            mx, my, mth = self._measured[0, idx], self._measured[1, idx], self._measured[2, idx]
             s = self._s[idx]
-            ev = evaluate_law(mx, my, mth, s, path, cfg.robot, cfg.gains)
-            errors = tracking_errors(self._x[idx], self._y[idx], self._theta[idx], ev.frame)
+            if plant is None:
+                pose = self._x[idx], self._y[idx], self._theta[idx]
+            else:
+                pose = self._measured[0, idx], self._measured[1, idx], self._measured[2, idx]
+            ev = evaluate_law(State(*pose, s), path, cfg)
+            true_ev = ev
+            if plant is not None:
+                errors = tracking_errors(self._x[idx], self._y[idx], self._theta[idx], ev.frame)
+                self._true_errors[:, idx] = errors
+                true_ev = ev._replace(x_e=errors[0], y_e=errors[1], theta_e=errors[2])
             u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max)
-            for dst, src in zip(_fields(self._ev), _fields(ev), strict=True):
-                dst[idx] = src
-            self._true_errors[:, idx] = errors
+            self._store(idx, ev)
             self._u_feasible[idx] = u_feasible
-            history = self._in_flight[idx] if cfg.observation is Observation.EXTENDED_HISTORY else None
-            self._obs[idx] = observe(cfg, path, ev, mth, s, u_feasible, self._low, self._high, NUMPY, history)
-            true_ev = ev._replace(x_e=errors[0], y_e=errors[1], theta_e=errors[2])
+            history = plant.in_flight[idx] if self._history and plant is not None else None
+            self._obs[idx] = observe(cfg, path, ev, pose[2], s, u_feasible, self._low, self._high, NUMPY, history)
             self._off_path[idx], self._path_end[idx] = episode_end(cfg, path, true_ev, s)
 
+    def _store(self, idx: Any, ev: LawEvaluation) -> None:
+        """Keep an evaluation of the sub-envs ``idx``: taken whole when it covers every sub-env."""
+        if isinstance(idx, slice):
+            self._ev, self._ev_shared = ev, True
+            return
+        if self._ev_shared:  # the arrays are an evaluation's own: copy them before writing into them
+            self._ev = _copied_evaluation(self._ev)
+            self._ev_shared = False
+        for dst, src in zip(_fields(self._ev), _fields(ev), strict=True):
+            dst[idx] = src
+
     def _reset_envs(self, indices: np.ndarray, options: dict[str, Any]) -> None:
+        plant = self._plant
         for i in indices:
             rng = self.rngs[i]
             if rng is None:
@@ -278,13 +246,13 @@ class OMRPathFollowVectorEnv(VectorEnv):
                 self.paths[i] = make_env_path("random", self._theta_d, rng)
             self._x[i], self._y[i], self._theta[i], self._s[i] = initial_state(self.paths[i], rng, options)
             self._steps[i] = 0
-            if self._plant is not None:
-                self._reset_plant(i, rng)
+            if plant is not None:  # after the start: a seed gives the same start under every preset
+                plant.reset(i, rng)
+                self._motor[:, i] = 0.0
         if self._random[indices].any():
             self._regroup()
         self._truth_at_rest(indices)
-        if self._plant is not None:
-            self._measure(indices)
+        self._sense(indices)
         everything = len(indices) == self.num_envs
         self._evaluate(self._groups if everything else self._subgroups(indices))
 
@@ -295,44 +263,37 @@ class OMRPathFollowVectorEnv(VectorEnv):
             value[indices] = False if value.dtype == bool else 0.0
 
     def _state_info(self) -> dict[str, Any]:
-        if self._plant is not None:
-            return self._measured_state_info()
-        info = state_info(self._x, self._y, self._theta, self._s.copy(), self._ev, self._u_feasible.copy(), NUMPY)
-        robot = self.config.robot
-        applied = self._truth_step["wheel_speeds_applied"]
+        """The state keys at the measured poses, and the truth."""
+        plant, step = self._plant, self._truth_step
+        if plant is None:
+            x, y, theta = self._x, self._y, self._theta
+        else:
+            x, y, theta = self._measured
+        info = state_info(x, y, theta, self._s.copy(), self._ev, self._u_feasible.copy(), NUMPY)
+        if plant is None:  # the measured keys are the true ones (shared, not copied)
+            pose, errors, constant = info["pose"], info["tracking_errors"], self._nominal_truth
+        else:
+            pose = np.stack([self._x, self._y, self._theta], axis=-1)
+            errors = self._true_errors.T.copy()
+            constant = {
+                "q_max": plant.limit_ratio * self.config.robot.q_max,
+                "wheel_distance": plant.wheel_distance.copy(),
+                "traction": plant.traction.T.copy(),
+            }
         info[TRUTH_KEY] = truth_info(
-            NUMPY,
-            pose=info["pose"],
-            tracking_errors=info["tracking_errors"],
-            q_max=robot.q_max,
-            wheel_distance=robot.wheel_distance,
-            traction=1.0,
-            wheel_speeds_applied=applied,
-            wheel_speeds_motor=applied,
-            wheel_speeds_effective=applied,
-            body_velocity=self._truth_step["body_velocity"],
-            saturated=self._truth_step["saturated"],
+            self._all,
+            pose=pose,
+            tracking_errors=errors,
+            q_max=constant["q_max"],
+            wheel_distance=constant["wheel_distance"],
+            traction=constant["traction"],
+            wheel_speeds_applied=step["wheel_speeds_applied"],
+            wheel_speeds_motor=step["wheel_speeds_motor"],
+            wheel_speeds_effective=step["wheel_speeds_effective"],
+            body_velocity=step["body_velocity"],
+            saturated=step["saturated"],
         )
         return info
-
-    def _measured_state_info(self) -> dict[str, Any]:
-        """The state keys at the measured poses, and the truth (perturbed plant)."""
-        mx, my, mth = self._measured
-        info = state_info(mx, my, mth, self._s.copy(), self._ev, self._u_feasible.copy(), NUMPY)
-        info[TRUTH_KEY] = truth_info(
-            NUMPY,
-            pose=np.stack([self._x, self._y, self._theta], axis=-1),
-            tracking_errors=self._true_errors.T,
-            q_max=self._limit_ratio * self.config.robot.q_max,
-            wheel_distance=self._wheel_distance,
-            traction=self._traction.T,
-            **self._truth_step,
-        )
-        return info
-
-    def _saturate(self, q: np.ndarray) -> np.ndarray:
-        cfg = self.config
-        return saturate(q, cfg.saturation, cfg.robot, cfg.priority_share)
 
     def _check_actions(self, actions: Any) -> np.ndarray:
         try:
@@ -347,11 +308,10 @@ class OMRPathFollowVectorEnv(VectorEnv):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"actions must be finite, got {a[~np.isfinite(a)][:3]!r}")
         if self.config.action_scale is ActionScale.UNIT:
-            return speed_from_action(self.config, np.minimum(np.maximum(a, -1.0), 1.0))
-        u_R = np.minimum(np.maximum(a, 0.0), self.config.u_max)
-        self._standstill = np.where(u_R == 0.0, self._standstill + 1, 0)
-        if np.any(self._standstill == STANDSTILL_STEPS):
-            warn_standstill()
+            u_R = speed_from_action(self.config, np.minimum(np.maximum(a, -1.0), 1.0))
+        else:
+            u_R = np.minimum(np.maximum(a, 0.0), self.config.u_max)
+        self._standstill = standstill_steps(self._standstill, u_R, self.config)
         return u_R
 
     def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
@@ -407,97 +367,107 @@ class OMRPathFollowVectorEnv(VectorEnv):
         return self._obs.copy(), infos
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Step every sub-env with its u_R (m/s); finished sub-envs are reset in the same call."""
+        """Step every sub-env with its u_R (m/s); autoreset as ``autoreset_mode`` says (module docstring).
+
+        In the default next-step mode a sub-env that ended at this step is reset at the *next*
+        call (its action there is ignored); in same-step mode it is reset in this call.  One
+        path through the same stages as the single env, for the paper's robot and every
+        perturbation alike.
+        """
         if not self._started:
             raise RuntimeError("call reset() before step()")
+        cfg, plant, ev = self.config, self._plant, self._ev
         u_R = self._check_actions(actions)
-        if self._plant is not None:
-            rewards, step_keys = self._perturbed_step(u_R)
-            return self._finish_step(rewards, step_keys)
-        cfg, ev = self.config, self._ev
-        cost = stage_cost(cfg, ev, u_R)
-        # Every strategy returns feasible wheel speeds unchanged, bit for bit, so saturating
-        # all sub-envs applies the same speeds as the single env's "only when over q_max".
-        sat = None if cfg.saturation is Saturation.NONE else self._saturate
-        moved = advance(self._x, self._y, self._theta, self._s, u_R, ev.law, cfg.robot, cfg.dt, cfg.integrator, sat)
-        rewards = -(cost.tracking + cost.speed + cost.wheel)
-        self._x, self._y, self._theta, self._s = moved.x, moved.y, moved.theta, moved.s
-        self._steps += 1
-        step_keys = step_info(u_R, ev, moved, cost)  # before the law is re-evaluated in place
-        self._truth_step = {
-            "wheel_speeds_applied": step_keys["wheel_speeds_applied"],
-            "body_velocity": step_keys["body_velocity"],
-            "saturated": cost.saturated,
-        }
-        self._evaluate(self._groups)
-        return self._finish_step(rewards, step_keys)
-
-    def _perturbed_step(self, u_R: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        """Move every sub-env's perturbed plant one step (docs/robustness.md); rewards and step keys."""
-        assert self._plant is not None
-        cfg, ev = self.config, self._ev
-        u_act = u_R
-        if self._plant.delay_steps:
-            u_act = self._in_flight[:, 0].copy()
-            self._in_flight[:, :-1] = self._in_flight[:, 1:]
-            self._in_flight[:, -1] = u_R
+        u_act = u_R if plant is None else plant.send(u_R)  # the actuation delay
         e = self._true_errors
-        cost = stage_cost(cfg, ev._replace(x_e=e[0], y_e=e[1], theta_e=e[2]), u_act)  # true errors
-        sat = None if cfg.saturation is Saturation.NONE else self._saturate
-        t, m = self._traction, self._motor
-        wheels = Wheels((m[0], m[1], m[2]), self._lag, self._limit_ratio, (t[0], t[1], t[2]), self._wheel_distance)
-        state = (self._x, self._y, self._theta, self._s)
-        moved = plant_advance(*state, u_act, ev.law, cfg.robot, cfg.dt, cfg.integrator, wheels, sat)
-        self._motor = np.stack(np.broadcast_arrays(*moved.motor))
-        applied, body = model_wheels(moved.commanded, cfg.robot, sat)
-        step_keys = step_info(u_act, ev, Advance(*state, moved.commanded, applied, body), cost)
+        true_ev = ev if plant is None else ev._replace(x_e=e[0], y_e=e[1], theta_e=e[2])
+        cost = stage_cost(cfg, true_ev, u_act)  # on what really happens
+        state = State(self._x, self._y, self._theta, self._s)
+        moved = advance(state, u_act, ev.law, cfg, self._saturation, self._drive(), NUMPY)
+        believed = moved
+        if plant is not None:  # the controller's nominal model of the step
+            _, applied, _, _, body = drive_wheels(ev.law, u_act, cfg.robot, self._saturation, None, NUMPY)
+            believed = moved._replace(applied=applied, body=body)
+            if plant.lag is not None:
+                self._motor = np.stack(np.broadcast_arrays(*moved.motor))
+        step_keys = step_info(u_act, ev, believed, cost)  # before the law is re-evaluated in place
         step_keys["action"] = u_R
-        self._truth_step = {
-            k: np.stack(np.broadcast_arrays(*getattr(moved, f)), axis=-1) for k, f in _TRUTH_WHEELS.items()
-        }
-        q_true = self._limit_ratio * cfg.robot.q_max
-        self._truth_step["saturated"] = over_limit(moved.commanded, q_true, SATURATION_TOLERANCE)
+        self._truth_step = self._truth_of_step(ev, u_act, moved, step_keys, cost.saturated)
         self._x, self._y, self._theta, self._s = moved.x, moved.y, moved.theta, moved.s
         self._steps += 1
         skip = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else ~self._all
-        self._measure(np.flatnonzero(~skip))  # sub-envs reset at this step draw at their reset
+        self._sense(np.flatnonzero(~skip))  # the sub-envs reset at this step measure at their reset
         self._evaluate(self._groups)
-        return -cost.total, step_keys
+        return self._finish_step(-cost.total, step_keys)
+
+    def _drive(self) -> Drive:
+        """The robots' wheels for this step: the paper's, or each episode's perturbed ones."""
+        if self._plant is None:
+            return ideal_drive(self.config.robot)
+        m = self._motor
+        return self._plant.drive((m[0], m[1], m[2]))
+
+    def _truth_of_step(
+        self, ev: LawEvaluation, u_act: np.ndarray, moved: Any, step_keys: dict[str, Any], saturated: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """The truth's per-step fields: the step's own keys on the paper's robot, the plant's otherwise."""
+        if self._plant is None:
+            applied = step_keys["wheel_speeds_applied"]
+            return {
+                "wheel_speeds_applied": applied,
+                "wheel_speeds_motor": applied,
+                "wheel_speeds_effective": applied,
+                "body_velocity": step_keys["body_velocity"],
+                "saturated": saturated,
+            }
+        truth = {k: np.stack(np.broadcast_arrays(*getattr(moved, f)), axis=-1) for k, f in _TRUTH_WHEELS.items()}
+        truth["saturated"] = over_limit(ev.law, u_act, self._plant.limit_ratio * self.config.robot.q_max)
+        return truth
 
     def _finish_step(
         self, rewards: np.ndarray, step_keys: dict[str, Any]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Episode ends, infos and autoreset after the sub-envs moved (both plants)."""
+        """Episode ends, infos and autoreset after the sub-envs moved."""
         terminated = self._off_path | self._path_end
         truncated = self._steps >= self.max_episode_steps
         step_keys.update(off_path=self._off_path.copy(), path_end=self._path_end.copy())
         step_keys.update(self._state_info())
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
-            return self._next_step_reset(rewards, terminated, truncated, step_keys)
-        done = terminated | truncated
-        if not done.any():
-            infos = {**step_keys, **{"_" + k: self._all for k in step_keys}}
-            return self._obs.copy(), rewards, terminated, truncated, infos
-        return self._same_step_reset(done, rewards, terminated, truncated, step_keys)
-
-    def _next_step_reset(
-        self, rewards: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, step_keys: dict[str, Any]
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Next-step autoreset: the sub-envs that ended at the last step are reset now.
-
-        Their action is ignored, their reward is 0 and they are neither terminated nor
-        truncated; their info holds the reset's keys (the state keys and ``"path"``), as in
-        Gymnasium's ``SyncVectorEnv`` with ``AutoresetMode.NEXT_STEP``.
-        """
-        resetting = self._autoreset.copy()
-        if not resetting.any():
+            resetting = self._autoreset.copy()
             self._autoreset = terminated | truncated
-            infos = {**step_keys, **{"_" + k: self._all for k in step_keys}}
-            return self._obs.copy(), rewards, terminated, truncated, infos
+            if resetting.any():  # the sub-envs that ended at the last step start again now
+                rewards[resetting] = 0.0
+                terminated[resetting] = False
+                truncated[resetting] = False
+                self._autoreset[resetting] = False
+                infos = self._reset_step_infos(resetting, step_keys)
+                return self._obs.copy(), rewards, terminated, truncated, infos
+        else:
+            done = terminated | truncated
+            if done.any():  # the sub-envs that ended at this step start again now
+                final_obs = np.full(self.num_envs, None, dtype=object)
+                for i in np.flatnonzero(done):
+                    final_obs[i] = self._obs[i].copy()
+                infos = self._reset_step_infos(done, step_keys)
+                infos.update(
+                    final_obs=final_obs,
+                    _final_obs=done,
+                    final_info=_masked(step_keys, done),
+                    _final_info=done,
+                )
+                return self._obs.copy(), rewards, terminated, truncated, infos
+        infos = {**step_keys, **self._all_masks}
+        return self._obs.copy(), rewards, terminated, truncated, infos
+
+    def _reset_step_infos(self, resetting: np.ndarray, step_keys: dict[str, Any]) -> dict[str, Any]:
+        """Reset the sub-envs ``resetting`` at the end of a step; the step's infos around it.
+
+        The step's own keys (:data:`~omr_gym.info.STEP_KEYS`, the episode end included) are masked
+        to the sub-envs still running; the state keys are those after the reset, for all;
+        ``"path"`` is given for the sub-envs reset, as Gymnasium's ``SyncVectorEnv`` gives the
+        reset's info.
+        """
         self._reset_envs(np.flatnonzero(resetting), {})
-        rewards[resetting] = 0.0
-        terminated[resetting] = False
-        truncated[resetting] = False
         running = ~resetting
         infos = _masked({k: step_keys[k] for k in STEP_KEYS}, running)
         infos.update(self._state_info())
@@ -506,35 +476,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         for i in np.flatnonzero(resetting):
             paths[i] = self.paths[i]
         infos.update(path=paths, _path=resetting)
-        self._autoreset = terminated | truncated
-        return self._obs.copy(), rewards, terminated, truncated, infos
-
-    def _same_step_reset(
-        self,
-        done: np.ndarray,
-        rewards: np.ndarray,
-        terminated: np.ndarray,
-        truncated: np.ndarray,
-        step_keys: dict[str, Any],
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """Same-step autoreset: the finished sub-envs are reset in this call (module docstring)."""
-        final_obs = self._obs.copy()
-        self._reset_envs(np.flatnonzero(done), {})
-        running = ~done
-        infos = _masked({k: step_keys[k] for k in STEP_KEYS}, running)
-        infos.update(self._state_info())
-        infos.update({"_" + k: self._all for k in STATE_KEYS})
-        paths = np.full(self.num_envs, None, dtype=object)
-        for i in np.flatnonzero(done):
-            paths[i] = self.paths[i]
-        infos.update(path=paths, _path=done)
-        infos.update(
-            final_obs=final_obs,
-            _final_obs=done,
-            final_info={**step_keys, **{"_" + k: done for k in step_keys}},
-            _final_info=done,
-        )
-        return self._obs.copy(), rewards, terminated, truncated, infos
+        return infos
 
     @property
     def started(self) -> bool:
@@ -574,10 +516,33 @@ _TRUTH_WHEELS = {
 
 
 def _masked(values: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
-    """``values`` with Gymnasium's ``"_" + key`` masks; nothing when no sub-env has them."""
+    """``values`` for the sub-envs in ``mask``, with Gymnasium's ``"_" + key`` masks; nothing when none.
+
+    The other slots hold what ``SyncVectorEnv`` holds there: 0 or False in numeric arrays,
+    None in object arrays; a nested dict (``info["truth"]``) is masked field by field.
+    """
     if not mask.any():
         return {}
-    return {**values, **{"_" + k: mask for k in values}}
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if key.startswith("_"):
+            continue
+        if isinstance(value, dict):
+            out[key] = _masked(value, mask)
+        elif value.dtype == object:
+            out[key] = np.where(mask, value, None)
+        else:
+            out[key] = np.where(mask.reshape(mask.shape + (1,) * (value.ndim - 1)), value, np.zeros((), value.dtype))
+        out["_" + key] = mask
+    return out
+
+
+def _constant_truth(q_max: float, wheel_distance: float, n: int) -> dict[str, np.ndarray]:
+    """The paper's robot's truth fields that never change: read-only arrays shared by every info."""
+    constant = {"q_max": np.full(n, q_max), "wheel_distance": np.full(n, wheel_distance), "traction": np.ones((n, 3))}
+    for value in constant.values():
+        value.setflags(write=False)
+    return constant
 
 
 def _autoreset_mode(mode: str | AutoresetMode) -> AutoresetMode:
@@ -604,3 +569,13 @@ def _empty_evaluation(n: int) -> LawEvaluation:
     frame = PathFrame(*(np.zeros(n) for _ in PathFrame._fields))
     law = LawOutput(*(np.zeros(n) for _ in LawOutput._fields))
     return LawEvaluation(frame, np.zeros(n), np.zeros(n), np.zeros(n), law)
+
+
+def _copied_evaluation(ev: LawEvaluation) -> LawEvaluation:
+    """An evaluation of (N,) arrays with arrays of its own (broadcast values made full)."""
+    n = len(ev.x_e)
+    fields = [np.array(np.broadcast_to(f, (n,)), dtype=float) for f in _fields(ev)]
+    nf = len(PathFrame._fields)
+    frame = PathFrame(*fields[:nf])
+    law = LawOutput(*fields[nf + 3 :])
+    return LawEvaluation(frame, fields[nf], fields[nf + 1], fields[nf + 2], law)

@@ -14,9 +14,9 @@ import numpy as np
 from omr_gym.backend import MATH, NUMPY, casadi_ops, wrap_angle
 from omr_gym.closed_loop import episode_end
 from omr_gym.config import make_config
-from omr_gym.control_law import ControlGains, LawOutput
+from omr_gym.control_law import LawOutput
 from omr_gym.cost import StageCost, stage_cost
-from omr_gym.dynamics import Advance, LawEvaluation, advance, evaluate_law
+from omr_gym.dynamics import Advance, LawEvaluation, State, advance, evaluate_law
 from omr_gym.info import EpisodeEnd
 from omr_gym.paths import PathFrame, make_path
 from omr_gym.robot import RobotParams, body_from_wheels, wheel_speeds
@@ -70,11 +70,12 @@ def test_robot_wheel_terms_are_computed_once_and_survive_copies() -> None:
 
 
 def test_named_results_have_every_field_on_every_backend() -> None:
-    config, path, robot = make_config(wheel_penalty=1.0), make_path("eight"), RobotParams()
+    config, path = make_config(wheel_penalty=1.0), make_path("eight")
     ca = casadi_ops()
     for xp, value in ((MATH, 0.3), (NUMPY, np.full(4, 0.3)), (ca, casadi.SX.sym("v"))):
-        ev = evaluate_law(value, value, value, value, path, robot, ControlGains(), xp)
-        moved = advance(value, value, value, value, value, ev.law, robot, 0.05, xp=xp)
+        state = State(value, value, value, value)
+        ev = evaluate_law(state, path, config, xp)
+        moved = advance(state, value, ev.law, config, xp=xp)
         results = [ev, ev.frame, ev.law, moved, stage_cost(config, ev, 10.0 * value, xp)]
         if xp is not ca:
             results.append(episode_end(config, path, ev, value, xp))

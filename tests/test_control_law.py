@@ -9,8 +9,9 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from omr_gym.backend import MATH, wrap_angle
+from omr_gym.config import make_config
 from omr_gym.control_law import ControlGains, control_law, max_feasible_speed, tracking_errors
-from omr_gym.dynamics import closed_loop_step, evaluate_law
+from omr_gym.dynamics import State, closed_loop_step
 from omr_gym.paths import Circle, FigureEight, TangentOrientation
 from omr_gym.robot import RobotParams
 
@@ -69,8 +70,8 @@ def test_closed_loop_y_e_rate_has_minus_sin_sigma(y_e):
     c, sn = math.cos(float(f.phi)), math.sin(float(f.phi))
     x, y = float(f.x) + x_e * c - y_e * sn, float(f.y) + x_e * sn + y_e * c
     theta, u_R, dt = float(f.theta_d), 0.2, 1e-6
-    ev = evaluate_law(x, y, theta, s, EIGHT, ROBOT, GAINS)
-    out = closed_loop_step(x, y, theta, s, u_R, EIGHT, ROBOT, GAINS, dt)
+    config = make_config(robot=ROBOT, gains=GAINS, dt=dt)
+    ev, out = closed_loop_step(State(x, y, theta, s), u_R, EIGHT, config)
     y_e_next = tracking_errors(out.x, out.y, out.theta, EIGHT.frame(np.array(out.s)))[1]
     rate = (y_e_next - y_e) / dt
     sigma = math.asin(0.8 * y_e / (abs(y_e) + 0.01))

@@ -461,7 +461,7 @@ def lockstep(kwargs, specs, theta_d, seed, options, actions, max_steps) -> dict[
             for key in NUMERIC_STATE_KEYS:
                 assert_close(infos[key][i], info[key], key)
             for field in info[TRUTH_KEY]:
-                assert_close(infos[TRUTH_KEY][i][field], info[TRUTH_KEY][field], f"truth.{field}")
+                assert_close(infos[TRUTH_KEY][field][i], info[TRUTH_KEY][field], f"truth.{field}")
             prev[i] = info
     record(counts)
     return counts

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import ENV_ID
 
-from omr_gym.info import INFO_KEYS, RESET_KEYS, STATE_KEYS, STEP_KEYS
+from omr_gym.info import INFO_KEYS, RESET_KEYS, STATE_KEYS, STEP_KEYS, TRUTH_FIELDS, TRUTH_KEY
 from omr_gym.sb3 import SB3VecEnv
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
@@ -32,7 +32,12 @@ def test_batched_env_returns_the_same_keys_stacked():
     _, _, _, _, infos = venv.step(np.full(n, 0.2))
     assert {k for k in infos if not k.startswith("_")} == set(STATE_KEYS) | set(STEP_KEYS)
     for key in STATE_KEYS + STEP_KEYS:
-        assert np.shape(infos[key]) == (n, *SHAPES[key]), key
+        if key == TRUTH_KEY:  # a dict of stacked fields with their masks, as SyncVectorEnv stacks a dict
+            for field, shape, _, _ in TRUTH_FIELDS:
+                assert np.shape(infos[key][field]) == (n, *shape), field
+                assert infos[key]["_" + field].shape == (n,) and infos[key]["_" + field].all(), field
+        else:
+            assert np.shape(infos[key]) == (n, *SHAPES[key]), key
     _, _, _, truncated, infos = venv.step(np.full(n, 0.2))  # the time limit: every sub-env resets
     assert truncated.all()
     assert {k for k in infos["final_info"] if not k.startswith("_")} == set(STATE_KEYS) | set(STEP_KEYS)

@@ -188,16 +188,16 @@ def test_the_queue_holds_what_was_sent():
 @pytest.mark.parametrize(
     ("changes", "match"),
     [
-        ({"delay_steps": -1}, "delay_steps must be an integer >= 0"),
-        ({"delay_steps": True}, "delay_steps must be an integer >= 0"),
-        ({"delay_steps": 1.5}, "delay_steps must be an integer >= 0"),
-        ({"motor_time_constant": -0.1}, "motor_time_constant must be a finite time >= 0"),
-        ({"motor_time_constant": float("nan")}, "motor_time_constant must be a finite time >= 0"),
+        ({"delay_steps": -1}, r"delay_steps \(steps\) must be a non-negative integer"),
+        ({"delay_steps": True}, r"delay_steps \(steps\) must be an integer, got True"),
+        ({"delay_steps": 1.5}, r"delay_steps \(steps\) must be an integer, got 1.5"),
+        ({"motor_time_constant": -0.1}, r"motor_time_constant \(s\) must be non-negative"),
+        ({"motor_time_constant": float("nan")}, r"motor_time_constant \(s\) must be finite"),
         ({"traction": (1.0, 1.0)}, "traction must be three positive finite"),
-        ({"traction": (1.0, 0.0, 1.0)}, "traction must be three positive finite"),
+        ({"traction": (1.0, 0.0, 1.0)}, "PlantModel.traction must be positive, got 0.0"),
         ({"traction": "abc"}, "traction must be three positive finite"),
-        ({"q_max": 0.0}, "q_max must be None or a positive finite"),
-        ({"wheel_distance": float("inf")}, "wheel_distance must be None or a positive finite"),
+        ({"q_max": 0.0}, r"PlantModel.q_max \(m/s; or None\) must be positive"),
+        ({"wheel_distance": float("inf")}, r"PlantModel.wheel_distance \(m; or None\) must be finite"),
     ],
 )
 def test_bad_plant_models_are_refused(changes, match):

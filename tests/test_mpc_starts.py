@@ -94,6 +94,6 @@ def test_without_the_terminal_cost_the_robot_parks():
     env = gym.make("OMRPathFollow-v0", saturation="clip")
     agent = MPCAgent.from_env(env, horizon=3, jit=False, terminal_weight=0.0, progress_speed=0.0)
     # The env notices the stand-still and says so (once, after 5 s at u_R = 0).
-    with pytest.warns(UserWarning, match="u_R has been 0 for 100 steps"):
+    with pytest.warns(UserWarning, match="u_R has been at most a thousandth of u_ref for 100 steps"):
         distance, u, terminated, _ = run_episode(env, agent, (-0.027784, -1.79286, 5.486397), 11.12091, steps=200)
     assert not terminated and u < 1e-9 and distance > 1.3

@@ -10,15 +10,13 @@ import pytest
 
 from omr_gym.backend import MATH
 from omr_gym.config import make_config
-from omr_gym.control_law import ControlGains
-from omr_gym.dynamics import evaluate_law
+from omr_gym.dynamics import State, evaluate_law
 from omr_gym.observation import observation_space, observe
 from omr_gym.paths import make_path
-from omr_gym.robot import RobotParams
 
 
 def _evaluation(x: float, y: float, theta: float, s: float):  # type: ignore[no-untyped-def]
-    return evaluate_law(x, y, theta, s, make_path("eight"), RobotParams(), ControlGains(), MATH)
+    return evaluate_law(State(x, y, theta, s), make_path("eight"), make_config(), MATH)
 
 
 @pytest.mark.parametrize("observation", ["errors", "extended"])

@@ -15,18 +15,16 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from omr_gym.config import make_config
 from omr_gym.control_law import LawOutput
-from omr_gym.dynamics import Integrator
+from omr_gym.dynamics import Drive, Integrator, State, advance
 from omr_gym.info import RESET_KEYS, STATE_KEYS, STEP_KEYS, TRUTH_FIELDS, TRUTH_KEY
 from omr_gym.perturbation import (
     PRESETS,
     Perturbation,
     PerturbationPreset,
-    Wheels,
     lag_factors,
     make_perturbation,
-    plant_advance,
 )
-from omr_gym.robot import RobotParams
+from omr_gym.saturation import saturation_function
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -135,30 +133,28 @@ def test_the_info_schema_is_the_same_under_every_preset(name):
         assert np.shape(info[TRUTH_KEY][field]) == shape, field
     venv = OMRPathFollowVectorEnv(num_envs=2, perturbation=name)
     _, infos = venv.reset(seed=0)
-    assert infos[TRUTH_KEY].shape == (2,) and set(infos[TRUTH_KEY].dtype.names) == {f[0] for f in TRUTH_FIELDS}
+    assert {k for k in infos[TRUTH_KEY] if not k.startswith("_")} == {f[0] for f in TRUTH_FIELDS}
+    for field, shape, _, _ in TRUTH_FIELDS:
+        assert np.shape(infos[TRUTH_KEY][field]) == (2, *shape), field
 
 
 # ---------------------------------------------------------------- the plant's physics
 def _law(q: tuple[float, float, float]) -> LawOutput:
     """A law that commands wheel speeds ``q`` per unit u_R (k_s = 1)."""
-    return LawOutput(1.0, 0.0, 0.0, 0.0, *q)
+    return LawOutput(1.0, 0.0, 0.0, 0.0, *q, max(abs(v) for v in q))
 
 
-def _wheels(**kwargs) -> Wheels:
+def _wheels(**kwargs) -> Drive:
     values = {"motor": (0.0, 0.0, 0.0), "lag": None, "limit_ratio": 1.0, "traction": (1.0, 1.0, 1.0)}
     values["wheel_distance"] = 0.2
     values.update(kwargs)
-    return Wheels(**values)
+    return Drive(**values)
 
 
 def _advance(q, wheels, u_R=1.0, integrator=Integrator.EULER):
-    robot, share = RobotParams(), None
-    from omr_gym.saturation import saturate
-
-    def clip(x):
-        return saturate(x, "clip", robot, share or 0.5)
-
-    return plant_advance(0.0, 0.0, 0.0, 0.0, u_R, _law(q), robot, 0.05, integrator, wheels, clip)
+    config = make_config(integrator=integrator)
+    clip = saturation_function("clip", config.robot)
+    return advance(State(0.0, 0.0, 0.0, 0.0), u_R, _law(q), config, clip, wheels)
 
 
 def test_motor_lag_is_the_exact_zero_order_hold_of_a_first_order_lag():

@@ -190,7 +190,7 @@ def test_sb3_adapter_matches_dummy_vec_env():
 
 
 # The untrained policy stands still at first (the point of the test), and the env says so.
-@pytest.mark.filterwarnings("ignore:.*u_R has been 0 for 100 steps")
+@pytest.mark.filterwarnings("ignore:.*u_R has been at most a thousandth of u_ref for 100 steps")
 def test_sb3_ppo_learns_through_the_adapter():
     # PPO through SB3VecEnv must improve the policy measurably: the deterministic policy's
     # mean return over a fixed set of starts (seeded resets), before and after a small
