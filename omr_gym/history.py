@@ -32,7 +32,7 @@ from gymnasium import spaces
 
 from omr_gym.config import EnvConfig, Observation
 from omr_gym.perturbation import MAX_DELAY_STEPS
-from omr_gym.validation import positive_int
+from omr_gym.validation import boolean, positive_int
 
 __all__ = [
     "DESIGN_SIZE",
@@ -138,9 +138,7 @@ class CommandHistory(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"wrapped env gives {size} (a CommandHistory inside another?): wrap the extended env once"
             )
         self.length = check_history_length(length, cfg.plant.delay_steps)
-        if not isinstance(design, bool | np.bool_):
-            raise ValueError(f"CommandHistory's design must be True or False, got {design!r}")
-        self.design = bool(design)
+        self.design = boolean("CommandHistory's design", design)
         self._design = design_values(cfg) if self.design else None
         self.u_max = float(cfg.u_max)
         self.observation_space = history_space(env.observation_space, self.length, self.u_max, self.design)  # type: ignore[arg-type]

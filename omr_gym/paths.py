@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from omr_gym.backend import NUMPY, new_named
+from omr_gym.validation import is_number
 
 __all__ = [
     "Circle",
@@ -138,7 +139,7 @@ def _as_orientation(orientation) -> Orientation:
         return ConstantOrientation()
     if isinstance(orientation, Orientation):
         return orientation
-    if isinstance(orientation, (int, float)) and not isinstance(orientation, bool):
+    if is_number(orientation):
         return ConstantOrientation(float(orientation))
     if callable(orientation):
         raise ValueError(

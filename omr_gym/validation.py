@@ -15,6 +15,7 @@ import numpy as np
 
 __all__ = [
     "as_dataclass",
+    "boolean",
     "finite_float",
     "is_number",
     "non_negative_float",
@@ -30,6 +31,16 @@ T = TypeVar("T")
 def is_number(value: Any) -> bool:
     """Whether ``value`` is a real number (Python or NumPy), booleans excluded."""
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+
+
+def boolean(name: str, value: Any) -> bool:
+    """``value`` as a bool; ``ValueError`` for anything but ``True``, ``False`` and NumPy booleans.
+
+    ``1``, ``"yes"`` and ``None`` are refused: a switch is given as a boolean.
+    """
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def finite_float(name: str, value: Any) -> float:
