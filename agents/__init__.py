@@ -1,7 +1,7 @@
 """Agents that choose the forward velocity u_R for ``OMRPathFollow-v0``."""
 
-from agents.base import Agent
 from agents.constant import ConstantSpeedAgent, FeasibleSpeedAgent
+from omr_gym.controller import Controller as Agent  # the controller protocol, under the name agents use
 
 __all__ = ["Agent", "ConstantSpeedAgent", "FeasibleSpeedAgent", "MPCAgent", "MPCSettings"]
 

@@ -32,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.constant import FeasibleSpeedAgent
-from agents.policy import forward
+from agents.mlp import Layer, forward
 from omr_gym import ENV_ID
 from omr_gym.choices import Choice
 from omr_gym.closed_loop import make_env_path
@@ -62,9 +62,6 @@ if TYPE_CHECKING:
     from stable_baselines3.common.policies import (
         ActorCriticPolicy,  # torch: only the fit needs it, not the demonstration workers
     )
-
-#: NumPy MLP layers (weight, bias, activation), as :func:`agents.policy.numpy_mlp` gives them.
-Layers = list[tuple[np.ndarray, np.ndarray, str]]
 
 
 @dataclass(frozen=True)
@@ -146,11 +143,11 @@ def make_expert(name: str | Expert, env: gym.Env, jit: bool = True) -> Controlle
 class MLPAgent:
     """The learner that drives in DAgger: the deterministic mean action of a NumPy MLP.
 
-    The layers are :func:`agents.policy.numpy_mlp`'s; u_R is clipped to [0, u_max], with no
+    The layers are :func:`agents.mlp.numpy_mlp`'s; u_R is clipped to [0, u_max], with no
     guard (wrap the agent in an :class:`omr_gym.guard.GuardedAgent` for it).
     """
 
-    def __init__(self, layers: Layers, u_max: float) -> None:
+    def __init__(self, layers: list[Layer], u_max: float) -> None:
         self.layers = layers
         self.u_max = float(u_max)
 
@@ -222,7 +219,7 @@ class _Job:
     expert: Expert
     observation: str
     env_kwargs: dict[str, Any]
-    learner: Layers | None
+    learner: list[Layer] | None
     guard: bool
     gamma: float
     return_horizon: int
@@ -342,7 +339,7 @@ def collect(
     expert: str | Expert = Expert.MPC15,
     observation: str = "extended",
     workers: int = 2,
-    learner: Layers | None = None,
+    learner: list[Layer] | None = None,
     guard: bool = True,
     gamma: float = 0.99,
     return_horizon: int = 300,
@@ -360,7 +357,7 @@ def collect(
         expert: the labelling expert (an :class:`Expert` or its name).
         observation: the env's observation variant.
         workers: processes (1: in this process).
-        learner: NumPy MLP layers (:func:`agents.policy.numpy_mlp`) that drive instead of the
+        learner: NumPy MLP layers (:func:`agents.mlp.numpy_mlp`) that drive instead of the
             expert (DAgger), through the wheel-limit guard (:class:`omr_gym.guard.GuardedAgent`)
             if ``guard``.
         guard: see ``learner``.

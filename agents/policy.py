@@ -22,7 +22,7 @@ its env is always ``CommandHistory(env, D, design=True)``.
 
 Before the model is built, :meth:`PolicyAgent.load` reads the zip's SB3 ``data`` member and
 refuses, with one ``ValueError`` naming the mismatch, an algorithm it cannot run (see
-:data:`ALGORITHMS`), an observation space that is not a 1-D Box of 3 (``"errors"``), 10
+:data:`agents.loading.ALGORITHMS`), an observation space that is not a 1-D Box of 3 (``"errors"``), 10
 (``"extended"``) or 10 + D (``"extended+history"``, 1 <= D <= 20, D the metadata's
 ``history_length`` when it records one; 13 + D with ``design_context``) values, and an action space that is not
 ``Box(0, u_max, (1,))``.  A plain
@@ -42,109 +42,53 @@ wheels stay within q_max also after the float32 cast of the action.  The MPC exp
 the same last guard to its own solution.  ``guard=False`` gives the raw network, which is
 trained to respect the wheel limit by itself (labels kept a margin inside it,
 docs/training.md), so that the guard is a safety net and not what meets the limit.
+
+This module holds the agent and :func:`save_policy`; the zip's members are read and written
+by :mod:`agents.model_files`, checked before a model is built by :mod:`agents.loading`
+(which also holds :func:`history_spec`, re-exported here), and the network runs in
+:mod:`agents.mlp`.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import numbers
-import os
-import tempfile
-import warnings
-import zipfile
-from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
+from agents.loading import (
+    DEFAULT_U_MAX,
+    HISTORY,
+    Algorithm,
+    action_scale_of,
+    algorithm_of_model,
+    check_model_spaces,
+    design_flag,
+    history_length,
+    history_spec,
+    inspect_zip,
+    model_stamp,
+    observation_size,
+    observation_variant,
+)
+from agents.mlp import forward
+from agents.model_files import replace_atomically, write_metadata
 from omr_gym import ENV_ID
 from omr_gym.backend import MATH
 from omr_gym.guard import guard_speed
-from omr_gym.history import DESIGN_SIZE, CommandHistory
-from omr_gym.perturbation import MAX_DELAY_STEPS
+from omr_gym.history import CommandHistory
 from omr_gym.rollout import check_action_space
+from omr_gym.validation import boolean, positive_float
 
-__all__ = [
-    "ALGORITHMS",
-    "DEFAULT_U_MAX",
-    "HISTORY",
-    "METADATA_NAME",
-    "OBSERVATION_SIZES",
-    "Algorithm",
-    "PolicyAgent",
-    "forward",
-    "history_spec",
-    "numpy_mlp",
-    "read_metadata",
-    "save_policy",
-    "write_metadata",
-]
-
-METADATA_NAME = "omr_gym.json"
-
-#: The fixed-size observation variants of ``OMRPathFollow-v0`` and their sizes.
-OBSERVATION_SIZES: dict[str, int] = {"errors": 3, "extended": 10}
-
-#: The variant that appends the last D commands sent to the extended observation (10 + D values).
-HISTORY = "extended+history"
-
-_VARIANTS = (*OBSERVATION_SIZES, HISTORY)
-_EXTENDED_SIZE = OBSERVATION_SIZES["extended"]
-
-#: The env's default u_max in m/s, assumed when the metadata does not record one.
-DEFAULT_U_MAX = 0.4
-
-#: (weight, bias, activation) of one layer of the NumPy forward pass.
-Layer = tuple[np.ndarray, np.ndarray, str]
+__all__ = ["PolicyAgent", "history_spec", "save_policy"]
 
 _GUARD_KEY = "max_feasible_speed"
 
 
-# --------------------------------------------------------------------------- metadata
-
-
-def write_metadata(zip_path: str | Path, metadata: dict[str, Any]) -> None:
-    """Add (or replace) the ``omr_gym.json`` member of an SB3 zip, atomically.
-
-    Args:
-        zip_path: The SB3 zip, rewritten in place.
-        metadata: JSON-serialisable metadata (other values are written with ``str``).
-    """
-    zip_path = Path(zip_path)
-    with zipfile.ZipFile(zip_path) as archive:
-        members = {name: archive.read(name) for name in archive.namelist() if name != METADATA_NAME}
-    text = json.dumps(metadata, indent=2, sort_keys=True, default=str)
-
-    def fill(tmp: Path) -> None:
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-            for name, data in members.items():
-                archive.writestr(name, data)
-            archive.writestr(METADATA_NAME, text)
-
-    _replace_atomically(zip_path, fill)
-
-
-def read_metadata(zip_path: str | Path) -> dict[str, Any]:
-    """The ``omr_gym.json`` member of an SB3 zip.
-
-    Args:
-        zip_path: The SB3 zip.
-
-    Returns:
-        The metadata as a dict.
-
-    Raises:
-        FileNotFoundError: There is no file at ``zip_path``.
-        ValueError: The file is not a zip, has no ``omr_gym.json`` or holds no JSON object.
-    """
-    metadata = _read_zip(Path(zip_path))[1]
-    if metadata is None:
-        raise ValueError(f"{zip_path} has no {METADATA_NAME}: save models with agents.policy.save_policy")
-    return metadata
+# --------------------------------------------------------------------------- saving
 
 
 def save_policy(model: Any, zip_path: str | Path, observation: str, guard: bool, **metadata: Any) -> Path:
@@ -154,7 +98,7 @@ def save_policy(model: Any, zip_path: str | Path, observation: str, guard: bool,
     then moved onto ``zip_path`` in one step, so a reader never sees a half-written zip.
 
     Args:
-        model: The SB3 model (an algorithm of :data:`ALGORITHMS`).
+        model: The SB3 model (an algorithm of :data:`agents.loading.ALGORITHMS`).
         zip_path: Where to write the zip (``.zip`` is not appended; the folder is created).
         observation: The env's observation variant, ``"errors"``, ``"extended"`` or
             ``"extended+history"`` (its history length D, from the model's observation space,
@@ -171,10 +115,10 @@ def save_policy(model: Any, zip_path: str | Path, observation: str, guard: bool,
             env's (as in :meth:`PolicyAgent.load`), or an entry of ``metadata`` that contradicts
             the recorded ``env_id``, ``algorithm``, ``u_max`` or ``history_length``.
     """
-    _check_variant(observation, "observation")
-    _check_bool(guard, "guard")
-    _check_model_spaces(model, observation)
-    full = {**metadata, **_stamp(model, metadata, observation), "observation": observation, "guard": guard}
+    observation = observation_variant(observation)
+    guard = boolean("guard", guard)
+    check_model_spaces(model, observation)
+    full = {**metadata, **model_stamp(model, metadata, observation), "observation": observation, "guard": guard}
     zip_path = Path(zip_path)
     zip_path.parent.mkdir(parents=True, exist_ok=True)
 
@@ -182,535 +126,15 @@ def save_policy(model: Any, zip_path: str | Path, observation: str, guard: bool,
         model.save(str(tmp))
         write_metadata(tmp, full)
 
-    _replace_atomically(zip_path, fill)
+    replace_atomically(zip_path, fill, suffix=".zip")
     return zip_path
-
-
-def _stamp(model: Any, metadata: Mapping[str, Any], observation: str) -> dict[str, Any]:
-    """The entries save_policy records from the model; ValueError if ``metadata`` contradicts one."""
-    unit = float(model.action_space.low.reshape(-1)[0]) == -1.0
-    u_max = metadata.get("u_max", DEFAULT_U_MAX) if unit else float(model.action_space.high.reshape(-1)[0])
-    stamp: dict[str, Any] = {
-        "env_id": ENV_ID,
-        "algorithm": type(model).__name__,
-        "u_max": u_max,
-    }
-    if unit:  # recorded only off the default (physical) scale
-        stamp["action_scale"] = "unit"
-    if observation == HISTORY:
-        design = _design_flag(metadata, observation)
-        stamp["history_length"] = _history_length(_observation_size(model.observation_space), design)
-    for key, value in stamp.items():
-        if key in metadata and metadata[key] != value:
-            raise ValueError(f"save_policy records {key}={value!r} from the model; got {key}={metadata[key]!r}")
-    return stamp
-
-
-def _check_model_spaces(model: Any, observation: str) -> None:
-    """Refuse a model that does not observe ``observation`` or act on u_R in [0, u_max]."""
-    size = _observation_size(model.observation_space)
-    if not _fits(observation, size):
-        raise ValueError(
-            f"observation={observation!r} takes {_size_text(observation)} values but the policy's "
-            f"observation space has {size}: pass observation={_variant_of_size(size)!r}"
-        )
-    space = model.action_space
-    u_max = float(space.high.reshape(-1)[0]) if hasattr(space, "high") else DEFAULT_U_MAX
-    _check_action_space(space, u_max, hint="(u_R in m/s, from 0)")
-
-
-def _replace_atomically(target: Path, fill: Callable[[Path], None]) -> None:
-    """``fill`` a unique ``.zip`` temporary file beside ``target``, then ``os.replace`` it there."""
-    fd, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.", suffix=".zip")
-    os.close(fd)
-    tmp = Path(name)
-    try:
-        fill(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make the model private
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def _read_zip(zip_path: Path) -> tuple[dict[str, Any], dict[str, Any] | None]:
-    """The SB3 ``data`` member (raw JSON, nothing unpickled) and the metadata (None if absent)."""
-    if not zip_path.is_file():
-        raise FileNotFoundError(f"no model file at {zip_path}")
-    try:
-        with zipfile.ZipFile(zip_path) as archive:
-            names = archive.namelist()
-            data = archive.read("data") if "data" in names else None
-            meta = archive.read(METADATA_NAME) if METADATA_NAME in names else None
-    except zipfile.BadZipFile as e:
-        raise ValueError(f"{zip_path} is not a zip file (an SB3 save)") from e
-    if data is None:
-        raise ValueError(f"{zip_path} has no 'data' member: it is not a Stable-Baselines3 save")
-    raw, metadata = json.loads(data), None if meta is None else json.loads(meta)
-    for name, value in (("data", raw), (METADATA_NAME, metadata)):
-        if value is not None and not isinstance(value, dict):
-            raise ValueError(f"the {name} member of {zip_path} is not a JSON object")
-    return raw, metadata
-
-
-# --------------------------------------------------------------------------- algorithms
-
-
-def numpy_mlp(policy: Any) -> list[Layer]:
-    """(weight, bias, activation) layers of an SB3 ActorCriticPolicy's mean action, in float64.
-
-    Args:
-        policy: The ``model.policy`` of a PPO (an ``ActorCriticPolicy`` with an MLP extractor).
-
-    Returns:
-        The layers for :func:`forward`.
-
-    Raises:
-        ValueError: A layer other than Linear, Tanh or ReLU.
-    """
-    return sequential_layers([*policy.mlp_extractor.policy_net, policy.action_net])
-
-
-def sequential_layers(modules: Iterable[Any]) -> list[Layer]:
-    """(weight, bias, activation) layers of a chain of torch Linear, Tanh and ReLU modules.
-
-    Args:
-        modules: The modules in the order they are applied; an activation follows a Linear.
-
-    Returns:
-        The layers for :func:`forward`, in float64.
-
-    Raises:
-        ValueError: Another module, or an activation that does not follow a Linear.
-    """
-    import torch.nn as nn  # torch/SB3: only loading or saving a model needs them, not the NumPy forward pass
-
-    layers: list[Layer] = []
-    for module in modules:
-        if isinstance(module, nn.Linear):
-            weight = module.weight.detach().cpu().numpy().astype(float)
-            layers.append((weight, module.bias.detach().cpu().numpy().astype(float), "linear"))
-        elif isinstance(module, (nn.Tanh, nn.ReLU)) and layers and layers[-1][2] == "linear":
-            w, b, _ = layers[-1]
-            layers[-1] = (w, b, "tanh" if isinstance(module, nn.Tanh) else "relu")
-        else:
-            raise ValueError(f"unsupported layer {module!r} in the policy network")
-    return layers
-
-
-def forward(layers: list[Layer], observation: np.ndarray) -> np.ndarray:
-    """The MLP's output for one observation (n,) or a batch (B, n).
-
-    Args:
-        layers: From :func:`numpy_mlp` (or :attr:`Algorithm.layers`).
-        observation: The input, unchecked (:meth:`PolicyAgent.action` checks it).
-
-    Returns:
-        The output layer's values, shape (1,) or (B, 1) for a u_R policy.
-    """
-    h = observation
-    for w, b, act in layers:
-        h = h @ w.T + b
-        if act == "tanh":
-            h = np.tanh(h)
-        elif act == "relu":
-            h = np.maximum(h, 0.0)
-    return h
-
-
-def _load_ppo(zip_path: Path) -> Any:
-    from stable_baselines3 import (
-        PPO,  # torch/SB3: only loading or saving a model needs them, not the NumPy forward pass
-    )
-
-    return PPO.load(str(zip_path), device="cpu")
-
-
-def _ppo_layers(model: Any) -> list[Layer]:
-    """:func:`numpy_mlp` of a PPO policy whose mean action is its MLP's output, nothing more."""
-    policy = model.policy
-    if policy.squash_output:
-        raise ValueError("a policy with squash_output=True is not supported (its action is a rescaled tanh)")
-    _check_flatten(policy.pi_features_extractor)
-    return numpy_mlp(policy)
-
-
-def _ppo_reference(model: Any, observations: np.ndarray) -> np.ndarray:
-    """The torch policy's deterministic (unclipped) action, to check the NumPy copy against."""
-    import torch  # torch/SB3: only loading or saving a model needs them, not the NumPy forward pass
-
-    with torch.no_grad():
-        obs = torch.as_tensor(observations, dtype=torch.float32)
-        return model.policy.get_distribution(obs).get_actions(deterministic=True).cpu().numpy()
-
-
-def _check_flatten(extractor: Any) -> None:
-    from stable_baselines3.common.torch_layers import (
-        FlattenExtractor,  # torch/SB3: only loading or saving a model needs them, not the NumPy forward pass
-    )
-
-    if not isinstance(extractor, FlattenExtractor):
-        raise ValueError(f"the features extractor {type(extractor).__name__} is not supported")
-
-
-def _load_sac(zip_path: Path) -> Any:
-    from stable_baselines3 import (
-        SAC,  # torch/SB3: only loading or saving a model needs them, not the NumPy forward pass
-    )
-
-    return SAC.load(str(zip_path), device="cpu", custom_objects=_INFERENCE_ONLY)
-
-
-def _load_td3(zip_path: Path) -> Any:
-    from stable_baselines3 import (
-        TD3,  # torch/SB3: only loading or saving a model needs them, not the NumPy forward pass
-    )
-
-    return TD3.load(str(zip_path), device="cpu", custom_objects=_INFERENCE_ONLY)
-
-
-#: What an off-policy zip is loaded with: its schedules are not needed to act (and may be
-#: closures of the library that trained it, as rl-zoo3's are).
-_INFERENCE_ONLY = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0}
-
-
-def _sac_layers(model: Any) -> list[Layer]:
-    """The SAC actor's deterministic action tanh(mu(latent_pi(obs))), in [-1, 1]."""
-    actor = model.policy.actor
-    if actor.use_sde:
-        raise ValueError("a SAC policy with use_sde=True is not supported (its mean is clipped by a Hardtanh)")
-    _check_flatten(actor.features_extractor)
-    layers = sequential_layers([*actor.latent_pi, actor.mu])
-    w, b, act = layers[-1]
-    if act != "linear":
-        raise ValueError("the SAC actor's mean layer is not linear")
-    layers[-1] = (w, b, "tanh")
-    return layers
-
-
-def _td3_layers(model: Any) -> list[Layer]:
-    """The TD3 actor ``mu`` (an MLP ending in tanh), in [-1, 1]."""
-    actor = model.policy.actor
-    _check_flatten(actor.features_extractor)
-    layers = sequential_layers(actor.mu)
-    if layers[-1][2] != "tanh":
-        raise ValueError("the TD3 actor does not end in tanh")
-    return layers
-
-
-def _squashed_reference(model: Any, observations: np.ndarray) -> np.ndarray:
-    """The off-policy actor's deterministic action in [-1, 1], before the rescale to the action space."""
-    import torch  # torch/SB3: only loading or saving a model needs them, not the NumPy forward pass
-
-    with torch.no_grad():
-        obs = torch.as_tensor(observations, dtype=torch.float32)
-        return model.policy._predict(obs, deterministic=True).cpu().numpy()
-
-
-@dataclass(frozen=True)
-class Algorithm:
-    """How :class:`PolicyAgent` runs one SB3 algorithm's policy.
-
-    Attributes:
-        load: Zip path -> the model on the CPU.
-        layers: Model -> NumPy layers of the deterministic action (before the clip to the
-            action space), for :func:`forward`.
-        reference: (model, observations (B, n)) -> the library's own deterministic actions
-            (B, 1), which the NumPy layers must reproduce.
-        squashed: The layers end in tanh and their output a in [-1, 1] maps affinely onto the
-            action space, low + (a + 1) (high - low) / 2, as SB3 does for SAC and TD3; else
-            the output is the action itself, clipped to the space (PPO).
-    """
-
-    load: Callable[[Path], Any]
-    layers: Callable[[Any], list[Layer]]
-    reference: Callable[[Any, np.ndarray], np.ndarray]
-    squashed: bool = False
-
-
-#: The algorithms :class:`PolicyAgent` runs, by SB3 class name.
-ALGORITHMS: dict[str, Algorithm] = {
-    "PPO": Algorithm(load=_load_ppo, layers=_ppo_layers, reference=_ppo_reference),
-    "SAC": Algorithm(load=_load_sac, layers=_sac_layers, reference=_squashed_reference, squashed=True),
-    "TD3": Algorithm(load=_load_td3, layers=_td3_layers, reference=_squashed_reference, squashed=True),
-}
-
-#: Algorithms told apart by their policy's module (``stable_baselines3.sac.policies``, ...).
-_POLICY_PACKAGES = {"recurrent": "RecurrentPPO", "maskable": "MaskablePPO"}
-
-
-def _algorithm_of_data(raw: Mapping[str, Any]) -> str:
-    """The SB3 algorithm that wrote a zip's ``data``, from its policy class and its fields."""
-    policy = raw.get("policy_class")
-    parts = str(policy.get("__module__", "")).split(".") if isinstance(policy, dict) else []
-    if parts[0] in ("stable_baselines3", "sb3_contrib") and parts[-1] == "policies" and parts[-2] != "common":
-        name = _POLICY_PACKAGES.get(parts[-2], parts[-2].upper())
-        return "DDPG" if name == "TD3" and raw.get("policy_delay") == 1 else name
-    if "clip_range" in raw and "n_epochs" in raw:  # the on-policy ActorCriticPolicy family
-        return "PPO"
-    if "cg_max_steps" in raw:
-        return "TRPO"
-    if "gae_lambda" in raw:
-        return "A2C"
-    return "an unrecognised algorithm"
-
-
-def _algorithm_of_model(model: Any) -> str:
-    """The :data:`ALGORITHMS` key ``model`` is an instance of (by class name), or its class name."""
-    names = [cls.__name__ for cls in type(model).__mro__]
-    return next((name for name in names if name in ALGORITHMS), names[0])
-
-
-def _check_algorithm(name: str) -> Algorithm:
-    if name not in ALGORITHMS:
-        supported = ", ".join(sorted(ALGORITHMS))
-        raise ValueError(f"unsupported algorithm {name}: PolicyAgent supports {supported}")
-    return ALGORITHMS[name]
-
-
-# --------------------------------------------------------------------------- validation
-
-
-def _is_number(value: Any) -> bool:
-    """A real number and not a bool (``True`` is an int to Python, not a speed)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def _check_bool(value: Any, name: str) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
-
-
-def _check_variant(value: Any, name: str) -> str:
-    if not isinstance(value, str) or value not in _VARIANTS:
-        raise ValueError(f"{name} must be 'errors', 'extended' or 'extended+history', got {value!r}")
-    return value
-
-
-def _check_u_max(value: Any, name: str) -> float:
-    if not _is_number(value) or not math.isfinite(float(value)) or float(value) <= 0.0:
-        raise ValueError(f"{name} must be a finite positive number of m/s, got {value!r}")
-    return float(value)
-
-
-def _spaces_of_data(raw: Mapping[str, Any]) -> tuple[Any, Any]:
-    """The observation and action spaces stored in a zip's ``data`` (unpickled, as SB3 does)."""
-    from stable_baselines3.common.save_util import (
-        json_to_data,  # torch/SB3: only loading or saving a model needs them, not the NumPy forward pass
-    )
-
-    keys = ("observation_space", "action_space")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            spaces = json_to_data(json.dumps({key: raw[key] for key in keys if key in raw}))
-    except Exception as e:  # e.g. a space class from a package that is not installed
-        raise ValueError(f"cannot read the spaces stored in the zip: {e}") from e
-    missing = [key for key in keys if key not in spaces]
-    if missing:
-        raise ValueError(f"cannot read the {' and '.join(missing)} stored in the zip")
-    return spaces["observation_space"], spaces["action_space"]
-
-
-#: The largest ``"extended+history"`` observation: D = MAX_DELAY_STEPS commands and the design constants.
-_HISTORY_MAX = _EXTENDED_SIZE + MAX_DELAY_STEPS + DESIGN_SIZE
-_SIZES_TEXT = f"3 ('errors'), 10 ('extended') or 11 to {_HISTORY_MAX} ('extended+history')"
-
-
-def _observation_size(space: Any) -> int:
-    """The size of a 1-D Box observation space of 3, 10 or 10 + D values, or ValueError naming it."""
-    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-        raise ValueError(f"the policy's observation space is {space}, not a 1-D Box of {_SIZES_TEXT} values")
-    size = int(space.shape[0])
-    if size not in OBSERVATION_SIZES.values() and not _EXTENDED_SIZE < size <= _HISTORY_MAX:
-        raise ValueError(
-            f"the policy's observation space has {size} values, not {_SIZES_TEXT}: it was not trained on {ENV_ID}"
-        )
-    return size
-
-
-def _fits(variant: str, size: int) -> bool:
-    """Whether a policy observing ``size`` values takes the observation ``variant``."""
-    if variant == HISTORY:
-        return _EXTENDED_SIZE < size <= _HISTORY_MAX
-    return OBSERVATION_SIZES[variant] == size
-
-
-def _size_text(variant: str) -> str:
-    if variant == HISTORY:
-        return f"10 + D (1 <= D <= {MAX_DELAY_STEPS}), plus {DESIGN_SIZE} with the design constants"
-    return str(OBSERVATION_SIZES[variant])
-
-
-def _history_length(size: int, design: bool) -> int:
-    """D of an ``"extended+history"`` policy observing ``size`` values, or ValueError."""
-    length = size - _EXTENDED_SIZE - (DESIGN_SIZE if design else 0)
-    if not 1 <= length <= MAX_DELAY_STEPS:
-        extra = f" and the {DESIGN_SIZE} design constants" if design else ""
-        raise ValueError(
-            f"an 'extended+history' policy observes the 10 extended values, 1 to {MAX_DELAY_STEPS} commands{extra}; "
-            f"its observation space has {size} values"
-        )
-    return length
-
-
-def _design_flag(metadata: Mapping[str, Any] | None, variant: str) -> bool:
-    """The metadata's ``design_context`` (False if absent), or ValueError if it is not a boolean or not a history."""
-    flag = (metadata or {}).get("design_context", False)
-    if not isinstance(flag, bool):
-        raise ValueError(f"the metadata's design_context must be true or false, got {flag!r}")
-    if flag and variant != HISTORY:
-        raise ValueError(f"the metadata records design_context for an observation={variant!r} policy")
-    return flag
-
-
-_U_MAX_HINT = f"(u_max from the metadata, {DEFAULT_U_MAX} if it has none; pass u_max= for another env)"
-
-
-def _check_action_space(space: Any, u_max: float, source: str = "the policy's", hint: str = _U_MAX_HINT) -> str:
-    """The action scale of ``Box(0, u_max, (1,))`` (``"physical"``) or ``Box(-1, 1, (1,))`` (``"unit"``).
-
-    Float32 round-off is allowed; any other space is refused with a ValueError.
-    """
-    if not isinstance(space, spaces.Box) or space.shape != (1,):
-        raise ValueError(f"{source} action space is {space}, not a Box of shape (1,): u_R in [0, u_max] m/s")
-    low, high = float(space.low[0]), float(space.high[0])
-    if low == -1.0 and high == 1.0:
-        return "unit"
-    if low != 0.0 or not math.isclose(high, u_max, rel_tol=1e-6):
-        raise ValueError(
-            f"{source} action space is [{low:g}, {high:g}], not u_R in [0, {u_max:g}] m/s {hint} "
-            "(or [-1, 1], action_scale='unit')"
-        )
-    return "physical"
-
-
-def _variant_of_size(size: int) -> str:
-    return next((name for name, n in OBSERVATION_SIZES.items() if n == size), HISTORY)
-
-
-def _resolve_observation(explicit: Any, metadata: Mapping[str, Any] | None, size: int) -> str:
-    """The observation variant: passed, else the metadata's (else the size's), checked against the size."""
-    if explicit is None and metadata is None:
-        raise ValueError(
-            f"no {METADATA_NAME} (a plain SB3 save, such as a CheckpointCallback checkpoint), so "
-            f"its observation variant and guard are not recorded; its observation space has {size} values: load it "
-            f"with PolicyAgent.load(path, observation={_variant_of_size(size)!r}) (add guard=True for the wheel-limit "
-            f"guard; it is off by default)"
-        )
-    if explicit is not None:
-        variant, source = _check_variant(explicit, "observation"), "observation="
-    elif metadata is not None and metadata.get("observation") is not None:
-        variant, source = _check_variant(metadata["observation"], f"the {METADATA_NAME} observation"), "the metadata"
-    else:
-        return _variant_of_size(size)
-    if not _fits(variant, size):
-        raise ValueError(
-            f"{source} says observation={variant!r} ({_size_text(variant)} values) but the policy's "
-            f"observation space has {size}: pass observation={_variant_of_size(size)!r}"
-        )
-    return variant
-
-
-def _check_history_metadata(metadata: Mapping[str, Any], variant: str, size: int) -> None:
-    """The metadata's ``history_length`` (if any) is the one the policy's observation space has."""
-    design = _design_flag(metadata, variant)
-    recorded = metadata.get("history_length")
-    if recorded is None:
-        return
-    if variant != HISTORY:
-        raise ValueError(f"the metadata records history_length={recorded!r} for an observation={variant!r} policy")
-    length = size - _EXTENDED_SIZE - (DESIGN_SIZE if design else 0)
-    if not _is_number(recorded) or recorded != length:
-        other = size - _EXTENDED_SIZE - (0 if design else DESIGN_SIZE)
-        hint = (
-            f" with the {DESIGN_SIZE} design constants; without them it would be {other}"
-            if design
-            else f" without design constants; with them (design_context) it would be {other}"
-        )
-        raise ValueError(
-            f"the metadata records history_length={recorded!r} but the policy's observation space has {size} values "
-            f"(history length {length}{hint})"
-        )
-
-
-def _check_metadata(metadata: Mapping[str, Any]) -> None:
-    env_id = metadata.get("env_id", ENV_ID)
-    if env_id != ENV_ID:
-        raise ValueError(f"the policy was trained on {env_id!r}, not {ENV_ID}")
 
 
 def _guard_limit(info: Any) -> float:
     """``info["max_feasible_speed"]`` as a float, or ValueError unless it is a finite positive number."""
     if not isinstance(info, Mapping) or _GUARD_KEY not in info:
         raise ValueError(f'the guard needs info["{_GUARD_KEY}"] (the info of {ENV_ID}); it is missing')
-    limit = info[_GUARD_KEY]
-    if not _is_number(limit) or not math.isfinite(float(limit)) or float(limit) <= 0.0:
-        raise ValueError(f'info["{_GUARD_KEY}"] must be a finite positive number of m/s, got {limit!r}')
-    return float(limit)
-
-
-def _inspect(
-    zip_path: Path, observation: Any, guard: Any, u_max: Any, design_context: Any = None
-) -> tuple[Algorithm, str, bool, dict[str, Any] | None, float]:
-    """Check a zip before its model is built: (algorithm, observation, guard, metadata, u_max)."""
-    raw, metadata = _read_zip(zip_path)
-    algorithm = _check_algorithm(_algorithm_of_data(raw))
-    if metadata is not None:
-        _check_metadata(metadata)
-    recorded = (metadata or {}).get("u_max", DEFAULT_U_MAX)
-    limit = _check_u_max(recorded if u_max is None else u_max, "u_max" if u_max is not None else "the metadata's u_max")
-    obs_space, act_space = _spaces_of_data(raw)
-    size = _observation_size(obs_space)
-    _check_action_space(act_space, limit)
-    variant = _resolve_observation(observation, metadata, size)
-    recorded_keys = metadata or {}
-    if design_context is not None:
-        _check_bool(design_context, "design_context")
-        metadata = {**recorded_keys, "design_context": design_context}
-    elif (
-        variant == HISTORY
-        and "design_context" not in recorded_keys
-        and "history_length" not in recorded_keys
-        and size - _EXTENDED_SIZE - DESIGN_SIZE >= 1
-    ):
-        raise ValueError(
-            f"its {size} observation values fit 'extended+history' with {size - _EXTENDED_SIZE} commands, or with "
-            f"{size - _EXTENDED_SIZE - DESIGN_SIZE} commands and the {DESIGN_SIZE} design constants, and the zip "
-            "records neither history_length nor design_context: pass design_context=False or design_context=True"
-        )
-    if metadata is not None:
-        _check_history_metadata(metadata, variant, size)
-    recorded_guard = (metadata or {}).get("guard", False)
-    use_guard = _check_bool(
-        recorded_guard if guard is None else guard, "guard" if guard is not None else "the metadata's guard"
-    )
-    return algorithm, variant, use_guard, metadata, limit
-
-
-def history_spec(zip_path: str | Path) -> tuple[int, bool]:
-    """D and the design flag of a zip's policy, read as :meth:`PolicyAgent.load` reads them.
-
-    Nothing is built (no torch model): a harness can make the env before loading the agent.
-
-    Returns:
-        ``(history_length, design_context)``; ``(0, False)`` for the other variants.
-
-    Raises:
-        ValueError: what :meth:`PolicyAgent.load` would refuse, naming the zip.
-    """
-    path = Path(zip_path)
-    try:
-        _, variant, _, metadata, _ = _inspect(path, None, None, None)
-        size = _observation_size(_spaces_of_data(_read_zip(path)[0])[0])
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}") from e
-    if variant != HISTORY:
-        return 0, False
-    design = _design_flag(metadata, variant)
-    return _history_length(size, design), design
+    return positive_float(f'info["{_GUARD_KEY}"]', info[_GUARD_KEY])
 
 
 def _first_sub_env(env: Any) -> Any:
@@ -760,7 +184,7 @@ class PolicyAgent:
         """Wrap a live SB3 model.
 
         Args:
-            model: An SB3 model of an algorithm in :data:`ALGORITHMS`.
+            model: An SB3 model of an algorithm in :data:`agents.loading.ALGORITHMS`.
             observation: The observation variant it was trained on.
             guard: Whether :meth:`act` applies the wheel-limit guard.
             metadata: The zip's metadata, kept on the agent (its ``u_max`` is checked).
@@ -771,18 +195,18 @@ class PolicyAgent:
                 argument, or a NumPy copy of the network that disagrees with the library's.
         """
         self.metadata = dict(metadata or {})
-        algorithm = _check_algorithm(_algorithm_of_model(model))
+        algorithm = algorithm_of_model(model)
         if u_max is None:
             u_max = self.metadata.get("u_max", DEFAULT_U_MAX)
-        self.u_max = _check_u_max(u_max, "u_max")
+        self.u_max = positive_float("u_max", u_max)
         self.u_min = 0.0
-        self.observation = _check_variant(observation, "observation")
-        _check_model_spaces(model, self.observation)
-        self.action_scale = _check_action_space(model.action_space, self.u_max)
-        self._n_obs = _observation_size(model.observation_space)
-        self.design_context = _design_flag(self.metadata, self.observation)
-        self.history_length = _history_length(self._n_obs, self.design_context) if self.observation == HISTORY else 0
-        self.guard = _check_bool(guard, "guard")
+        self.observation = observation_variant(observation)
+        check_model_spaces(model, self.observation)
+        self.action_scale = action_scale_of(model.action_space, self.u_max)
+        self._n_obs = observation_size(model.observation_space)
+        self.design_context = design_flag(self.metadata, self.observation)
+        self.history_length = history_length(self._n_obs, self.design_context) if self.observation == HISTORY else 0
+        self.guard = boolean("guard", guard)
         self.model = model
         self._squashed = algorithm.squashed
         self._low = float(model.action_space.low[0])
@@ -839,11 +263,11 @@ class PolicyAgent:
         """
         zip_path = Path(zip_path)
         try:
-            checked = _inspect(zip_path, observation, guard, u_max, design_context)
-            algorithm, variant, use_guard, metadata, limit = checked
+            checked = inspect_zip(zip_path, observation, guard, u_max, design_context)
         except ValueError as e:
             raise ValueError(f"{zip_path}: {e}") from e
-        agent = cls(algorithm.load(zip_path), variant, use_guard, metadata, u_max=limit)
+        model = checked.algorithm.load(zip_path)
+        agent = cls(model, checked.observation, checked.guard, checked.metadata, u_max=checked.u_max)
         if env is not None:
             agent.check_env(env)
         return agent
@@ -916,7 +340,7 @@ class PolicyAgent:
         if not hasattr(env, "num_envs") and hasattr(env, "unwrapped"):
             check_action_space(env)
         hint = f"(the policy's): build the env with u_max={self.u_max:g}"
-        if _check_action_space(act_space, self.u_max, source="the env's", hint=hint) == "unit":
+        if action_scale_of(act_space, self.u_max, source="the env's", hint=hint) == "unit":
             config = getattr(getattr(env, "unwrapped", env), "config", None)
             env_u_max = getattr(config, "u_max", self.u_max)
             if not math.isclose(float(env_u_max), self.u_max, rel_tol=1e-6):

@@ -22,7 +22,7 @@ PPO-DR ``PolicyAgent.load(models/ppo_dr_omr.zip)``: PPO trained     clip
 
 ``MPC<h>-oracle`` and ``MPC<h>-robust`` (clip) are ``agents.mpc_plant.PlantMPCAgent``, the
 MPC whose horizon predicts through a plant model: the oracle is handed each episode's true
-plant (``harness.oracle.OracleAgent``, an upper bound), the robust one the known delay and
+plant (``agents.oracle.OracleAgent``, an upper bound), the robust one the known delay and
 motor lag, nominal traction and L_w and a tightened wheel limit (docs/mpc.md, "The
 plant-aware MPC").  On the nominal robot both are ``MPC<h>`` exactly.
 
@@ -217,7 +217,7 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
 
 def _history_of(spec: AgentSpec) -> tuple[int, bool]:
     """D and the design flag of an ``"extended+history"`` policy's zip (:func:`agents.policy.history_spec`)."""
-    from agents.policy import history_spec  # SB3 and torch: imported only when a policy runs
+    from agents.loading import history_spec  # SB3 and torch: imported only when a policy runs
 
     if spec.model is None:
         raise ValueError(f"{spec.name} has no model file, so its history length is not known")
@@ -249,7 +249,7 @@ def _plant_mpc(plant: str, horizon: int, env: gym.Env) -> Controller:
     from agents.mpc_plant import PlantMPCAgent, robust_plant  # CasADi: only when an MPC column runs
 
     if plant == "oracle":
-        from harness.oracle import OracleAgent
+        from agents.oracle import OracleAgent
 
         return OracleAgent(PlantMPCAgent.from_env(env, horizon=horizon), env)
     if plant == "robust":

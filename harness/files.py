@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.model_files import replace_atomically
+
 __all__ = [
     "OutputDir",
     "OutputDirError",
@@ -44,30 +46,15 @@ class OutputDirError(ValueError):
     """An output folder that cannot take the run's files; the message is one line."""
 
 
-def _umask() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return umask
-
-
 def write_text_atomic(filename: str | os.PathLike[str], text: str | bytes) -> None:
-    """Write ``text`` to ``filename`` through a unique temporary file and os.replace.
+    """Write ``text`` to ``filename`` atomically (:func:`agents.model_files.replace_atomically`).
 
     Args:
         filename: the destination; its folder must exist.
         text: the content (str is UTF-8 encoded).
     """
-    filename = Path(filename)
-    fd, tmp = tempfile.mkstemp(dir=filename.parent, prefix=f".{filename.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(text.encode() if isinstance(text, str) else text)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would make results private
-        os.replace(tmp, filename)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    data = text.encode() if isinstance(text, str) else text
+    replace_atomically(filename, lambda tmp: tmp.write_bytes(data))
 
 
 def json_ready(value: Any) -> Any:

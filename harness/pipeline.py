@@ -51,15 +51,16 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.bc import Demonstrations, Task, collect, fit_policy, make_path_spec, worker_pool
-from agents.policy import PolicyAgent, numpy_mlp, save_policy
+from agents.mlp import numpy_mlp
+from agents.model_files import saved_timesteps
+from agents.oracle import delay_compensated
+from agents.policy import PolicyAgent, save_policy
 from harness.callbacks import EvaluateAgainstMPC, PeriodicCheckpoint, ProgressBar, SelectOnValidation
 from harness.dr_env import ConcatVecEnv, VecCommandHistory
-from harness.experts import delay_compensated
 from harness.files import write_text_atomic
-from harness.model_io import saved_timesteps
 from harness.policy_eval import mpc_reference, paper_episode, paper_line
 from harness.train_options import Activation, OptionsError, TrainOptions, path_counts
-from harness.validation import validation_cost
+from harness.validation_set import validation_cost
 from omr_gym import ENV_ID
 from omr_gym.config import Observation
 from omr_gym.history import design_values

@@ -32,6 +32,7 @@ from omr_gym.choices import Choice
 from omr_gym.config import Observation
 from omr_gym.perturbation import PRESETS, PerturbationPreset
 from omr_gym.validation import (
+    boolean,
     finite_float,
     non_negative_float,
     non_negative_int,
@@ -119,12 +120,6 @@ def _choice(cls: type[Choice], allowed: tuple[Choice, ...] | None = None) -> Che
         return parsed
 
     return check
-
-
-def _boolean(name: str, value: Any) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be true or false, got {value!r}")
-    return bool(value)
 
 
 def _seed(name: str, value: Any) -> int:
@@ -283,8 +278,8 @@ class TrainOptions:
         default=False,
         metadata=_doc(
             "the expert labels each state with its u_R at the TRUE state the command will act from, after the "
-            "commands in flight (simulated on a copy of the env; training-time only, harness.experts)",
-            _boolean,
+            "commands in flight (simulated on a copy of the env; training-time only, agents.oracle)",
+            boolean,
         ),
     )
     design_context: bool = field(
@@ -293,7 +288,7 @@ class TrainOptions:
             "with extended+history: the policy also observes the plant's design constants (delay, motor time "
             "constant, battery sag range: omr_gym.history.design_values), what the robust MPC plans with, so one "
             "policy can tell the nominal robot from a perturbed one",
-            _boolean,
+            boolean,
         ),
     )
     demo_noise: float = field(
@@ -340,7 +335,7 @@ class TrainOptions:
         metadata=_doc(
             "the shipped policy clamps u_R to the closed-form largest feasible speed (as the MPC's last guard "
             "does); DAgger's learner drives through it",
-            _boolean,
+            boolean,
         ),
     )
     ppo_guard: bool = field(
@@ -348,7 +343,7 @@ class TrainOptions:
         metadata=_doc(
             "apply the guard inside PPO's training env too (off: PPO feels its own over-limit actions "
             "through the env's clip saturation and wheel_penalty)",
-            _boolean,
+            boolean,
         ),
     )
     learning_rate: float = field(
@@ -396,7 +391,7 @@ class TrainOptions:
         metadata=_doc(
             "PPO's validation starts (seeds 400000 up, never an evaluation start): the run keeps the policy "
             "weights, among the starting policy's and those every --eval-freq steps and at the end, with the "
-            "lowest mean episode cost on them (raw network, clip saturation, wheel_penalty 0; harness.validation); "
+            "lowest mean episode cost on them (raw network, clip saturation, wheel_penalty 0; harness.validation_set); "
             "0: no selection, the last weights; nominal runs only (ignored under --perturbation or extended+history)",
             non_negative_int,
         ),
@@ -422,7 +417,7 @@ class TrainOptions:
             _optional_file,
         ),
     )
-    progress: bool = field(default=True, metadata=_doc("show progress bars", _boolean))
+    progress: bool = field(default=True, metadata=_doc("show progress bars", boolean))
     extra: dict[str, Any] = field(
         default_factory=dict, metadata=_doc("internal: anything else recorded with the run", _mapping, cli=False)
     )

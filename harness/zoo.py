@@ -203,7 +203,8 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
         FileNotFoundError: No model there.
         ValueError: Observation normalisation, or a model that does not fit the env.
     """
-    from agents.policy import OBSERVATION_SIZES, PolicyAgent
+    from agents.loading import OBSERVATION_SIZES
+    from agents.policy import PolicyAgent
 
     path = Path(model)
     run = path if path.is_dir() else path.parent
@@ -230,11 +231,10 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
 
 def _observation_of(zip_path: Path) -> str:
     """The observation variant of a plain SB3 zip, from its observation space's size."""
-    from agents.policy import OBSERVATION_SIZES, _read_zip, _spaces_of_data
+    from agents.loading import observation_size, spaces_of_data, variant_of_size
+    from agents.model_files import read_zip
 
-    raw, _ = _read_zip(zip_path)
-    size = int(_spaces_of_data(raw)[0].shape[0])
-    return next((name for name, n in OBSERVATION_SIZES.items() if n == size), "errors")
+    return variant_of_size(observation_size(spaces_of_data(read_zip(zip_path)[0])[0]))
 
 
 def _option(args: Sequence[str], names: tuple[str, ...], default: str) -> str:

@@ -1,4 +1,4 @@
-"""The plant-aware MPC (agents/mpc_plant.py) and the oracle (harness/oracle.py).
+"""The plant-aware MPC (agents/mpc_plant.py) and the oracle (agents/oracle.py).
 
 The prediction through a plant model equals the perturbed env's rollout step for step; the
 oracle is MPC15 on the nominal robot; the robust margin keeps the commanded wheels under the
@@ -15,8 +15,8 @@ from conftest import drive
 import omr_gym  # noqa: F401  (registers the env)
 from agents.mpc import MPCAgent
 from agents.mpc_plant import ROBUST_MARGINS, PlantModel, PlantMPCAgent, robust_margin, robust_plant
+from agents.oracle import OracleAgent, true_plant
 from harness.catalogue import UnknownAgentError, agent_spec, make_agent
-from harness.oracle import OracleAgent, true_plant
 from omr_gym.info import TRUTH_KEY
 from omr_gym.perturbation import PRESETS, PerturbationPreset
 

@@ -366,6 +366,17 @@ def test_the_truth_checker_finds_every_kind_of_read():
     assert truth_reads("def act(info):\n    return info['tracking_errors']\n") == []
 
 
+#: The one module of agents/ allowed to read the truth: the oracle MPC (an upper bound for the
+#: evaluation, handed each episode's true plant) and the delay-compensated expert (training labels
+#: at the true state a command will act from).  Neither is deployable; every other agent must act
+#: on what a controller on the robot can measure.
+TRUTH_READERS = ("oracle.py",)
+
+
 @pytest.mark.parametrize("path", sorted((ROOT / "agents").glob("*.py")), ids=lambda p: p.name)
 def test_no_agent_reads_the_truth(path):
-    assert truth_reads(path.read_text(), str(path)) == [], f"{path.name} reads info[{TRUTH_KEY!r}]"
+    reads = truth_reads(path.read_text(), str(path))
+    if path.name in TRUTH_READERS:
+        assert reads, f"{path.name} is allowed to read info[{TRUTH_KEY!r}] but no longer does: drop the exemption"
+    else:
+        assert reads == [], f"{path.name} reads info[{TRUTH_KEY!r}]"

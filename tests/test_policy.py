@@ -16,7 +16,8 @@ import pytest
 from gymnasium.spaces import Discrete
 
 import omr_gym  # noqa: F401  (registers the env)
-from agents.policy import METADATA_NAME, PolicyAgent, read_metadata, save_policy, write_metadata
+from agents.model_files import METADATA_NAME, read_metadata, write_metadata
+from agents.policy import PolicyAgent, save_policy
 from omr_gym.guard import GUARD_MARGIN
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -133,9 +134,9 @@ def test_load_refuses_metadata_that_contradicts_the_model(saved, tmp_path):
     [
         ({"guard": 1}, r"the metadata's guard must be True or False, got 1"),
         ({"guard": "yes"}, r"the metadata's guard must be True or False"),
-        ({"observation": True}, r"observation must be 'errors', 'extended' or 'extended\+history', got True"),
-        ({"u_max": True}, r"the metadata's u_max must be a finite positive number of m/s, got True"),
-        ({"u_max": -0.4}, r"u_max must be a finite positive number"),
+        ({"observation": True}, r"bad observation in omr_gym\.json: unknown observation True; valid choices: 'errors'"),
+        ({"u_max": True}, r"the metadata's u_max must be a number, got True"),
+        ({"u_max": -0.4}, r"the metadata's u_max must be positive, got -0\.4"),
     ],
 )
 def test_load_refuses_bad_metadata_values_and_booleans_as_numbers(saved, tmp_path, changes, match):
@@ -147,9 +148,9 @@ def test_load_refuses_bad_metadata_values_and_booleans_as_numbers(saved, tmp_pat
     ("kwargs", "match"),
     [
         ({"guard": 1}, r"guard must be True or False, got 1"),
-        ({"observation": "full"}, r"observation must be 'errors', 'extended' or 'extended\+history', got 'full'"),
-        ({"u_max": True}, r"u_max must be a finite positive number of m/s, got True"),
-        ({"u_max": float("nan")}, r"u_max must be a finite positive number"),
+        ({"observation": "full"}, r"unknown observation 'full'; valid choices: 'errors', 'extended'"),
+        ({"u_max": True}, r"u_max must be a number, got True"),
+        ({"u_max": float("nan")}, r"u_max must be finite, got nan"),
     ],
 )
 def test_load_refuses_bad_arguments(saved, kwargs, match):
@@ -287,14 +288,11 @@ def test_observation_errors_name_the_problem(saved):
     ("info", "match"),
     [
         ({}, r'the guard needs info\["max_feasible_speed"\]'),
-        ({"max_feasible_speed": float("nan")}, r'info\["max_feasible_speed"\] must be a finite positive number'),
-        ({"max_feasible_speed": float("inf")}, r'info\["max_feasible_speed"\] must be a finite positive number'),
-        ({"max_feasible_speed": 0.0}, r'info\["max_feasible_speed"\] must be a finite positive number'),
-        (
-            {"max_feasible_speed": True},
-            r'info\["max_feasible_speed"\] must be a finite positive number of m/s, got True',
-        ),
-        ({"max_feasible_speed": "0.2"}, r'info\["max_feasible_speed"\] must be a finite positive number'),
+        ({"max_feasible_speed": float("nan")}, r'info\["max_feasible_speed"\] must be finite, got nan'),
+        ({"max_feasible_speed": float("inf")}, r'info\["max_feasible_speed"\] must be finite, got inf'),
+        ({"max_feasible_speed": 0.0}, r'info\["max_feasible_speed"\] must be positive, got 0\.0'),
+        ({"max_feasible_speed": True}, r'info\["max_feasible_speed"\] must be a number, got True'),
+        ({"max_feasible_speed": "0.2"}, r'info\["max_feasible_speed"\] must be a number, got \'0\.2\''),
     ],
 )
 def test_the_guard_refuses_a_bad_limit(saved, info, match):
@@ -335,7 +333,7 @@ def test_a_live_model_is_checked_too(saved):
 def test_a_network_the_numpy_copy_cannot_reproduce_is_refused(monkeypatch):
     import torch
 
-    from agents import policy
+    from agents import loading
 
     env = gym.make("OMRPathFollow-v0", observation="extended")
     model = _ppo(env)
@@ -345,8 +343,8 @@ def test_a_network_the_numpy_copy_cannot_reproduce_is_refused(monkeypatch):
         PolicyAgent(model, "extended")
     with pytest.raises(ValueError, match=r"squash_output=True is not supported"):
         PolicyAgent(_ppo(env, use_sde=True, squash_output=True), "extended")
-    shifted = dataclasses.replace(policy.ALGORITHMS["PPO"], reference=lambda model, obs: np.ones((len(obs), 1)))
-    monkeypatch.setitem(policy.ALGORITHMS, "PPO", shifted)
+    shifted = dataclasses.replace(loading.ALGORITHMS["PPO"], reference=lambda model, obs: np.ones((len(obs), 1)))
+    monkeypatch.setitem(loading.ALGORITHMS, "PPO", shifted)
     with pytest.raises(ValueError, match=r"does not reproduce the library's deterministic actions"):
         PolicyAgent(_ppo(env), "extended")
 
@@ -379,7 +377,7 @@ def test_save_policy_refuses_bad_arguments_and_leaves_nothing_behind(tmp_path):
     model = _ppo(gym.make("OMRPathFollow-v0"))
     with pytest.raises(ValueError, match=r"guard must be True or False, got 1"):
         save_policy(model, tmp_path / "m.zip", "errors", guard=1)
-    with pytest.raises(ValueError, match=r"observation must be 'errors', 'extended' or 'extended\+history'"):
+    with pytest.raises(ValueError, match=r"unknown observation 'full'; valid choices"):
         save_policy(model, tmp_path / "m.zip", "full", guard=True)
     with pytest.raises(
         ValueError, match=r"observation='extended' takes 10 values but the policy's observation space has 3"

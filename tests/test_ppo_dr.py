@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import omr_gym  # noqa: F401  (registers the env)
-from agents.policy import PolicyAgent, read_metadata, save_policy, write_metadata
+from agents.model_files import read_metadata, write_metadata
+from agents.policy import PolicyAgent, save_policy
 from harness.catalogue import agent_spec, make_env
 from harness.pipeline import PPO_SEED, make_vec_env
 from harness.train_options import OptionsError, TrainOptions
@@ -142,7 +143,7 @@ def test_a_design_context_policy_round_trips_and_refuses_an_env_without_the_cons
     built = make_env(agent_spec("PPO-DR", None, tmp_path), "eight", 20, observation="extended+history")
     assert isinstance(built, CommandHistory) and built.design and built.length == 1
     for bad, match in (
-        ({"design_context": "yes"}, "design_context must be true or false"),
+        ({"design_context": "yes"}, "design_context must be True or False"),
         ({"design_context": False}, r"history_length=1 but the policy's observation space has 14 values"),
     ):
         copy = tmp_path / "bad.zip"
@@ -177,7 +178,7 @@ def test_vector_envs_of_the_policy_s_own_env_pass_check_env_and_rescaled_actions
 
 
 def test_a_plain_zip_whose_size_fits_both_readings_must_say_which(design_zip, tmp_path):
-    from agents.policy import history_spec
+    from agents.loading import history_spec
 
     plain = tmp_path / "plain.zip"
     with zipfile.ZipFile(design_zip) as src, zipfile.ZipFile(plain, "w") as dst:
@@ -353,7 +354,7 @@ class _Probe:
 
 
 def test_the_delay_compensated_expert_asks_at_the_true_state_after_the_commands_in_flight():
-    from harness.experts import DelayCompensated
+    from agents.oracle import DelayCompensated
 
     env = gym.make(ENV_ID, perturbation="harsh", observation="extended")  # 2 steps of delay
     twin = gym.make(ENV_ID, perturbation="harsh", observation="extended")

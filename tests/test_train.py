@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 import omr_gym  # noqa: F401  (registers the env)
-from agents.policy import PolicyAgent, read_metadata
+from agents.model_files import read_metadata
+from agents.policy import PolicyAgent
 from omr_gym import ENV_ID
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -515,7 +516,7 @@ def test_validation_starts_are_fresh_far_where_asked_and_the_score_is_the_episod
     from stable_baselines3 import PPO
 
     from harness.train_options import TrainOptions
-    from harness.validation import VALIDATION_SEED, validation_cost
+    from harness.validation_set import VALIDATION_SEED, validation_cost
 
     assert VALIDATION_SEED >= 100_000  # above every evaluation seed, apart from the training seeds
     env = gym.make(ENV_ID, observation="extended")
@@ -528,7 +529,7 @@ def test_validation_starts_are_fresh_far_where_asked_and_the_score_is_the_episod
     assert far["cost"] > near["cost"]  # two of the four starts moved 0.5-1.0 m further out
     # Sub-env 1 is never far: its episode is the single env's from seed VALIDATION_SEED + 1.
     one = validation_cost(model.policy, options, episodes=2, far_share=0.0, steps=50)
-    from agents.policy import forward, numpy_mlp
+    from agents.mlp import forward, numpy_mlp
 
     layers, costs = numpy_mlp(model.policy), []
     for k in range(2):

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from agents.bc import make_path_spec
-from agents.policy import forward, numpy_mlp
+from agents.mlp import forward, numpy_mlp
 from harness.train_options import TrainOptions, path_counts
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
