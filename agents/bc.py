@@ -39,7 +39,7 @@ from omr_gym.closed_loop import make_env_path
 from omr_gym.controller import Controller
 from omr_gym.guard import GuardedAgent
 from omr_gym.history import CommandHistory
-from omr_gym.paths import Circle
+from omr_gym.path_spec import PathKind, parse_path_spec
 from omr_gym.rollout import rollout
 
 __all__ = [
@@ -116,10 +116,25 @@ class Expert(Choice):
     FEASIBLE = "feasible"  # the largest feasible u_R (agents.constant), for quick tests
 
 
-def make_path_spec(spec: str) -> str | Circle:
-    """The env's ``path`` argument for a task path spec (``"circle:R"`` -> a Circle of radius R)."""
-    if spec.startswith("circle:"):
-        return Circle(radius=float(spec.split(":", 1)[1]))
+def make_path_spec(spec: str) -> str:
+    """The env's ``path`` argument for a task path spec: the spec itself, checked.
+
+    A task's path is a name or a sized spec (``"circle:R"``) of the env's grammar
+    (:func:`omr_gym.path_spec.parse_path_spec`), which the env takes as it is; equal specs
+    share one path object in the batched env.
+
+    Args:
+        spec: The task path spec.
+
+    Returns:
+        ``spec``.
+
+    Raises:
+        ValueError: A spec the grammar refuses, or one that is not a name or a sized spec.
+    """
+    kind = parse_path_spec(spec).kind if isinstance(spec, str) else None
+    if kind not in (PathKind.NAMED, PathKind.SIZED):
+        raise ValueError(f"a task path is a path name or 'circle:<radius m>' / 'line:<length m>', got {spec!r}")
     return spec
 
 
@@ -270,7 +285,9 @@ def _task_env(job: _Job) -> tuple[RewardLog, Controller]:
     if key not in _CACHE:
         observation = "extended" if job.history else job.observation
         spec = job.task.path
-        path: Any = spec if spec == "random" else _PATHS.setdefault(spec, make_env_path(make_path_spec(spec), None, 0))
+        if spec not in _PATHS:  # "random" stays a spec: a new curve at every reset
+            _PATHS[spec] = spec if spec == "random" else make_env_path(make_path_spec(spec), None, 0)
+        path: Any = _PATHS[spec]
         base = gym.make(ENV_ID, path=path, observation=observation, max_episode_steps=10**9, **kwargs)
         env = RewardLog(CommandHistory(base, job.history, job.design) if job.history else base)
         expert_key = (spec, job.expert, job.observation, job.history, tuple(sorted(job.env_kwargs.items())))

@@ -25,7 +25,8 @@ import numpy as np
 from harness.catalogue import AgentKind, AgentSpec, load_policy, make_agent, make_env
 from harness.settings import EvalConfig
 from omr_gym.control_law import tracking_errors
-from omr_gym.paths import Path, make_path
+from omr_gym.path_spec import make_path
+from omr_gym.paths import Path
 from omr_gym.robot import RobotParams
 from omr_gym.rollout import rollout
 from omr_gym.scenarios import SCENARIOS

@@ -32,7 +32,7 @@ import numpy as np
 from harness.catalogue import AgentSpec, UnknownAgentError, agent_spec
 from harness.files import OutputDir, json_text, machine_description
 from harness.grid import EpisodeResult, Task, run_episode, run_grid
-from harness.settings import EvalConfig, EvaluationError, check_perturbation, resolve_path
+from harness.settings import CLI_PATH_CHOICES, EvalConfig, EvaluationError, check_perturbation, resolve_path
 
 __all__ = [
     "DEFAULT_SCALES",
@@ -139,7 +139,7 @@ def _paths(text: str | Sequence[str]) -> tuple[tuple[Any, str], ...]:
     names = text.split(",") if isinstance(text, str) else [p for item in text for p in item.split(",")]
     names = [n.strip() for n in names if n.strip()]
     if not names:
-        raise EvaluationError("no path given; valid choices: eight, circle, line, random or a waypoint file")
+        raise EvaluationError(f"no path given; valid choices: {CLI_PATH_CHOICES}")
     return tuple(resolve_path(n) for n in dict.fromkeys(names))
 
 

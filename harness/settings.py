@@ -34,11 +34,13 @@ from harness.catalogue import (
     parse_saturation,
 )
 from omr_gym.config import EPISODE_SECONDS, PAPER
-from omr_gym.paths import PATH_NAMES, WaypointPath
+from omr_gym.path_spec import PathKind, UnknownPathError, make_path, parse_path_spec
+from omr_gym.paths import PATH_NAMES
 from omr_gym.perturbation import PerturbationPreset, make_perturbation
 from omr_gym.validation import non_negative_float, non_negative_int, positive_float, positive_int
 
 __all__ = [
+    "CLI_PATH_CHOICES",
     "CLUSTER_EXTRA",
     "EvalConfig",
     "EvaluationError",
@@ -53,7 +55,10 @@ _PERTURBATION_CHOICES = ", ".join(p.value for p in PerturbationPreset)
 #: How to install Ray, for the messages that need it.
 CLUSTER_EXTRA = "pip install 'omr-gym[cluster]'"
 
-_PATH_CHOICES = f"{', '.join(PATH_NAMES)} or a waypoint file (CSV/whitespace N x 2, or .npy)"
+#: What ``--path`` accepts, for messages.
+CLI_PATH_CHOICES = (
+    f"{', '.join(PATH_NAMES)}, circle:<radius m>, line:<length m> or a waypoint file (CSV/whitespace N x 2, or .npy)"
+)
 
 
 class EvaluationError(ValueError):
@@ -66,8 +71,9 @@ class EvalConfig:
 
     Attributes:
         agents: what to evaluate, in column order.
-        path: the env's ``path`` argument (a name or an N x 2 waypoint array, m).
-        path_label: the path's name or the waypoint file.
+        path: the env's ``path`` argument (a name, ``circle:R``, ``line:L`` or an N x 2
+            waypoint array, m).
+        path_label: the ``--path`` value: the path spec or the waypoint file.
         episode_seconds: episode length in s (the paper: 60 s).
         seeds: 0 for the fixed start, N for N random starts.
         workers: processes for the rollouts (1 = in this process).
@@ -147,7 +153,7 @@ def load_waypoints(filename: str | os.PathLike[str]) -> np.ndarray:
     fname = FsPath(filename)
     if not fname.is_file():
         what = "is not a file" if fname.exists() else "does not exist"
-        raise EvaluationError(f"waypoint file {str(fname)!r} {what}; valid paths: {_PATH_CHOICES}")
+        raise EvaluationError(f"waypoint file {str(fname)!r} {what}; valid paths: {CLI_PATH_CHOICES}")
     raw = _read_points(fname)
     pts = np.asarray(raw, dtype=float) if np.issubdtype(np.asarray(raw).dtype, np.number) else None
     if pts is None or pts.ndim != 2 or pts.shape[1] != 2:
@@ -156,19 +162,33 @@ def load_waypoints(filename: str | os.PathLike[str]) -> np.ndarray:
             f"malformed waypoint file {str(fname)!r}: got {shape}; expected N x 2 numbers (x, y in m)"
         )
     try:
-        WaypointPath(pts)
+        make_path(pts)  # the file's points through the env's path grammar
     except ValueError as exc:
         raise EvaluationError(f"unusable waypoint file {str(fname)!r}: {exc}") from None
     return pts
 
 
 def resolve_path(path: str) -> tuple[Any, str]:
-    """(the env's ``path`` argument, the label) for a path name or a waypoint file."""
-    if isinstance(path, str) and path in PATH_NAMES:
-        return path, path
-    if isinstance(path, str) and (os.sep in path or "." in path or FsPath(path).exists()):
+    """(the env's ``path`` argument, the label) for a ``--path`` value.
+
+    The value is parsed by the env's grammar (:func:`omr_gym.path_spec.parse_path_spec`):
+    a name or ``circle:R`` / ``line:L`` is passed to the env as it is; a file name
+    (with a path separator or a suffix) is read by :func:`load_waypoints`.
+
+    Raises:
+        EvaluationError: an unknown path, a bad size, or a missing or unusable waypoint file.
+    """
+    try:
+        spec = parse_path_spec(path) if isinstance(path, str) else None
+    except UnknownPathError:
+        spec = None
+    except ValueError as exc:
+        raise EvaluationError(str(exc)) from None
+    if spec is None:
+        raise EvaluationError(f"unknown path {path!r}; valid choices: {CLI_PATH_CHOICES}")
+    if spec.kind is PathKind.FILE:
         return load_waypoints(path), path
-    raise EvaluationError(f"unknown path {path!r}; valid choices: {_PATH_CHOICES}")
+    return path, path
 
 
 def _check(validator: Any, value: Any, message: str) -> Any:
@@ -299,7 +319,7 @@ def build_config(
             ``models_dir``; in the default set MPC columns are skipped (with a note) while
             ``agents.mpc`` is not installed, PPO / BC while ``agents.policy`` is not.
             Agents named explicitly must be available.
-        path: a path name or a waypoint file.
+        path: a path spec (a name, ``circle:R``, ``line:L``) or a waypoint file.
         saturation: the strategy for MPC / FS / PPO / BC (:func:`parse_saturation`).
         horizons: extra MPC horizons in steps (adds MPC<h> columns).
         seeds: 0 for the paper's start, N for N random starts.

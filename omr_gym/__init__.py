@@ -12,6 +12,7 @@ from omr_gym.env import OMRPathFollowEnv
 from omr_gym.guard import GuardedAgent, WheelLimitGuard, guard_speed
 from omr_gym.info import INFO_KEYS
 from omr_gym.metrics import EpisodeMetrics, EpisodeRecorder, compute_metrics
+from omr_gym.path_spec import PathSpec, make_path, parse_path_spec
 from omr_gym.paths import (
     Circle,
     ConstantOrientation,
@@ -22,7 +23,6 @@ from omr_gym.paths import (
     StarCurve,
     TangentOrientation,
     WaypointPath,
-    make_path,
     random_closed_curve,
 )
 from omr_gym.robot import RobotParams
@@ -62,6 +62,7 @@ __all__ = [
     "Line",
     "OMRPathFollowEnv",
     "Path",
+    "PathSpec",
     "RobotParams",
     "Saturation",
     "StarCurve",
@@ -72,6 +73,7 @@ __all__ = [
     "guard_speed",
     "make_config",
     "make_path",
+    "parse_path_spec",
     "random_closed_curve",
     "rollout",
 ]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -12,8 +11,8 @@ from omr_gym.backend import NUMPY, Namespace, Value, new_named
 from omr_gym.config import EnvConfig
 from omr_gym.dynamics import LawEvaluation
 from omr_gym.info import EpisodeEnd
-from omr_gym.paths import Circle, Line, Path, TangentOrientation, make_path, random_closed_curve
-from omr_gym.validation import positive_float
+from omr_gym.path_spec import PathKind, parse_path_spec
+from omr_gym.paths import Path, TangentOrientation
 
 __all__ = ["STANDSTILL_STEPS", "draw_path", "episode_end", "make_env_path", "path_choices", "warn_standstill"]
 
@@ -36,33 +35,33 @@ def make_env_path(spec: Any, theta_d: Any, rng: np.random.Generator | int | None
     """The path for the env arguments ``path=spec`` and ``theta_d``.
 
     Args:
-        spec: ``"eight"``, ``"circle"``, ``"line"``, ``"random"``, ``"circle:R"`` (a circle
-            of radius R m), ``"line:L"`` (a line of length L m), a ``Path`` or an N x 2
-            waypoint array or nested list.  Every spec but a ``Path`` object is
-            JSON-serialisable, so ``env.spec.to_json()`` works with it.
+        spec: A one-path spec of :func:`omr_gym.path_spec.parse_path_spec`: ``"eight"``,
+            ``"circle"``, ``"line"``, ``"random"``, ``"circle:R"`` (a circle of radius R m),
+            ``"line:L"`` (a line of length L m), a ``Path`` or an N x 2 waypoint array or
+            nested list.  Every spec but a ``Path`` object is JSON-serialisable, so
+            ``env.spec.to_json()`` works with it.
         theta_d: None (the path's default, 3 pi / 2), a number in rad, ``"tangent"`` or an
             ``Orientation``.
         rng: the generator (or seed) that ``"random"`` draws its curve from.
+
+    Returns:
+        The path.
+
+    Raises:
+        ValueError: A spec the grammar refuses (a file name, a choice), or ``theta_d``
+            beside a ``Path`` object.
     """
-    if isinstance(spec, Path):
-        if theta_d is not None:
-            raise ValueError("give theta_d to the Path object itself when passing a Path")
-        return spec
-    orientation = TangentOrientation() if isinstance(theta_d, str) and theta_d == "tangent" else theta_d
-    if isinstance(spec, str) and spec == "random":
-        return random_closed_curve(rng, orientation=orientation)
-    if isinstance(spec, str) and ":" in spec:
-        return _parametrised_path(spec, orientation)
-    if isinstance(spec, list):
-        spec = np.asarray(spec, dtype=float)
-    return make_path(spec, orientation=orientation)
+    parsed = parse_path_spec(spec)
+    if parsed.kind is PathKind.OBJECT and theta_d is not None:
+        raise ValueError("give theta_d to the Path object itself when passing a Path")
+    return parsed.build(_orientation(theta_d), rng)
 
 
 #: One entry of a path choice: a built named path, or None for a new random curve at each draw.
-Choice = tuple[Path | None, ...]
+PathChoice = tuple[Path | None, ...]
 
 
-def path_choices(spec: Any, theta_d: Any) -> Choice | None:
+def path_choices(spec: Any, theta_d: Any) -> PathChoice | None:
     """The paths of a path choice (``path=["eight", "circle", "random"]``), or None for any other spec.
 
     A path choice is a non-empty list or tuple of names of closed paths (``"eight"``,
@@ -78,27 +77,17 @@ def path_choices(spec: Any, theta_d: Any) -> Choice | None:
         of names (waypoint arrays, given as nested lists of numbers, are not a choice).
 
     Raises:
-        ValueError: An empty choice, an entry that is not a name, or an open path (a line).
+        ValueError: A spec the grammar refuses: an empty choice, an entry that is not a
+            name, or an open path (a line).
     """
-    if not isinstance(spec, (list, tuple)) or not any(isinstance(name, str) for name in spec):
-        if isinstance(spec, (list, tuple)) and len(spec) == 0:
-            raise ValueError("path=[] is empty; a path choice lists one or more closed path names")
+    parsed = parse_path_spec(spec)
+    if parsed.kind is not PathKind.CHOICE:
         return None
-    out: list[Path | None] = []
-    for name in spec:
-        if not isinstance(name, str):
-            raise ValueError(f"path choice {spec!r}: every entry must be a path name (a str), got {name!r}")
-        if name == "random":
-            out.append(None)
-            continue
-        path = make_env_path(name, theta_d, 0)
-        if not path.closed:
-            raise ValueError(f"path choice {spec!r}: {name!r} is an open path; a choice lists closed paths only")
-        out.append(path)
-    return tuple(out)
+    orientation = _orientation(theta_d)
+    return tuple(None if entry.random else entry.build(orientation) for entry in parsed.choices)
 
 
-def draw_path(choices: Choice, theta_d: Any, rng: np.random.Generator) -> Path:
+def draw_path(choices: PathChoice, theta_d: Any, rng: np.random.Generator) -> Path:
     """One path of a path choice, drawn uniformly from ``rng`` (then a curve from it for ``"random"``).
 
     Args:
@@ -113,19 +102,9 @@ def draw_path(choices: Choice, theta_d: Any, rng: np.random.Generator) -> Path:
     return make_env_path("random", theta_d, rng) if chosen is None else chosen
 
 
-def _parametrised_path(spec: str, orientation: Any) -> Path:
-    """``"circle:R"`` or ``"line:L"``: a named path with its size in m."""
-    name, _, size = spec.partition(":")
-    if name not in _PARAMETRISED:
-        raise ValueError(f"unknown path {spec!r}; sizes are given as 'circle:<radius m>' or 'line:<length m>'")
-    try:
-        value = positive_float(f"the size in path {spec!r}", float(size))
-    except ValueError:
-        raise ValueError(f"the size in path {spec!r} must be a positive number of metres") from None
-    return _PARAMETRISED[name](value, orientation=orientation)
-
-
-_PARAMETRISED: dict[str, Callable[..., Path]] = {"circle": Circle, "line": Line}
+def _orientation(theta_d: Any) -> Any:
+    """The orientation a spec's path is built with: ``"tangent"`` is the path's tangent."""
+    return TangentOrientation() if isinstance(theta_d, str) and theta_d == "tangent" else theta_d
 
 
 def episode_end(config: EnvConfig, path: Path, ev: LawEvaluation, s: Value, xp: Namespace = NUMPY) -> EpisodeEnd:

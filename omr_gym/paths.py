@@ -40,10 +40,10 @@ __all__ = [
     "StarCurve",
     "TangentOrientation",
     "WaypointPath",
-    "make_path",
     "random_closed_curve",
 ]
 
+#: The built-in paths' names (:mod:`omr_gym.path_spec` builds them from a spec).
 PATH_NAMES = ("eight", "circle", "line", "random")
 
 
@@ -712,7 +712,7 @@ def random_closed_curve(
         max_curvature: the curvature bound in 1/m.  The analytic peak decides; within
             1e-5 relative above the bound, the 20001-sample estimate in arc length of
             earlier versions decides, so that a seed draws the same curve as before.
-        orientation: the desired orientation profile (see :func:`make_path`).
+        orientation: the desired orientation profile (see :meth:`omr_gym.path_spec.PathSpec.build`).
 
     Returns:
         The :class:`StarCurve`, with its t(s) series built.
@@ -838,32 +838,3 @@ class WaypointPath(Path):
         state = self.__dict__.copy()
         state["_casadi"] = None
         return state
-
-
-def make_path(spec="eight", rng: np.random.Generator | int | None = None, orientation=None) -> Path:
-    """A path from a name, a :class:`Path`, or an N x 2 waypoint array.
-
-    Names: ``"eight"`` (the paper's, Eq. 14), ``"circle"`` (radius 1 m), ``"line"``
-    (10 m along x), ``"random"`` (a random smooth closed curve drawn from ``rng``).
-    """
-    if isinstance(spec, Path):
-        if orientation is not None:
-            raise ValueError("pass the orientation to the Path object itself, not beside it")
-        return spec
-    if isinstance(spec, str):
-        if spec == "eight":
-            return FigureEight(orientation=orientation)
-        if spec == "circle":
-            return Circle(orientation=orientation)
-        if spec == "line":
-            return Line(orientation=orientation)
-        if spec == "random":
-            return random_closed_curve(rng, orientation=orientation)
-        raise ValueError(
-            f"unknown path {spec!r}; valid names: {', '.join(PATH_NAMES)}, a Path object or an N x 2 waypoint array"
-        )
-    if isinstance(spec, (np.ndarray, list, tuple)):
-        return WaypointPath(spec, orientation=orientation)
-    raise ValueError(
-        f"unknown path {spec!r}; valid names: {', '.join(PATH_NAMES)}, a Path object or an N x 2 waypoint array"
-    )

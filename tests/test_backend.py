@@ -18,7 +18,8 @@ from omr_gym.control_law import ControlGains, LawOutput
 from omr_gym.cost import StageCost, stage_cost
 from omr_gym.dynamics import Advance, LawEvaluation, advance, evaluate_law
 from omr_gym.info import EpisodeEnd
-from omr_gym.paths import PathFrame, make_path
+from omr_gym.path_spec import make_path
+from omr_gym.paths import PathFrame
 from omr_gym.robot import RobotParams, body_from_wheels, wheel_speeds
 
 EDGE = (0.0, -0.0, 1.0, -1.0, 0.3, 1e-300, math.inf, -math.inf, math.nan, np.float64(0.3), np.float64(-0.0), 2)

@@ -114,6 +114,15 @@ def test_cli_waypoint_file(tmp_path):
     assert doc["agents"]["VS"]["travel_distance"] > 0.0
 
 
+def test_cli_takes_the_env_s_sized_path_specs(tmp_path):
+    out = tmp_path / "circle"
+    proc = run_cli("--agents", "VC", "--path", "circle:0.8", "--episode-seconds", "2", "--no-plots", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["path"] == "circle:0.8" and doc["scenario"] == "paper-errors"
+    assert doc["agents"]["VC"]["travel_distance"] > 0.0
+
+
 def _write(tmp_path: Path, name: str, text: str) -> str:
     f = tmp_path / name
     f.write_text(text)
@@ -123,7 +132,8 @@ def _write(tmp_path: Path, name: str, text: str) -> str:
 BAD_INPUTS = [
     (["--agents", "NC,XYZ"], "unknown agent 'XYZ'; valid choices: NC, VC, VS"),
     (["--agents", ","], "no agents given; valid choices"),
-    (["--path", "eigth"], "unknown path 'eigth'; valid choices: eight, circle, line, random"),
+    (["--path", "eigth"], "unknown path 'eigth'; valid choices: eight, circle, line, random, circle:<radius m>"),
+    (["--path", "circle:-1"], "the size in path 'circle:-1' must be a positive number of metres"),
     (["--path", "missing.csv"], "does not exist; valid paths: eight"),
     (["--path", "{tmp}/bad.csv"], "malformed waypoint file"),
     (["--path", "{tmp}/three.txt"], "malformed waypoint file"),

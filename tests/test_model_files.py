@@ -81,7 +81,7 @@ def test_saved_timesteps_reads_the_data_member_and_refuses_what_is_not_a_count(t
 def test_write_metadata_adds_one_member_and_keeps_the_others(tmp_path):
     path = tmp_path / "m.zip"
     _sb3_like_zip(path, {"num_timesteps": 1})
-    with pytest.raises(ValueError, match="has no omr_gym.json"):
+    with pytest.raises(ValueError, match=r"has no omr_gym\.json"):
         read_metadata(path)
     write_metadata(path, {"guard": True})
     write_metadata(path, {"guard": False, "observation": "errors"})

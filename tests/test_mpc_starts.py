@@ -25,7 +25,7 @@ STEPS = 1200
 TOLERANCE = 0.05  # m
 
 
-def make_path(spec):
+def start_path(spec):
     """The env's ``path`` argument for a start's path spec."""
     kind, value = spec
     if kind == "circle":
@@ -68,7 +68,7 @@ def run_episode(env, agent, pose, s0, steps=STEPS):
 @pytest.mark.parametrize("horizon", [3, 15])
 @pytest.mark.parametrize(("path", "pose", "s0"), HARD_STARTS)
 def test_hard_start_reaches_the_path_and_keeps_moving(path, pose, s0, horizon):
-    env = gym.make("OMRPathFollow-v0", path=make_path(path), saturation="clip")
+    env = gym.make("OMRPathFollow-v0", path=start_path(path), saturation="clip")
     agent = MPCAgent.from_env(env, horizon=horizon, jit=False)
     distance, u, terminated, saturated = run_episode(env, agent, pose, s0)
     assert not terminated

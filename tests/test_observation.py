@@ -13,7 +13,7 @@ from omr_gym.config import make_config
 from omr_gym.control_law import ControlGains
 from omr_gym.dynamics import evaluate_law
 from omr_gym.observation import observation_space, observe
-from omr_gym.paths import make_path
+from omr_gym.path_spec import make_path
 from omr_gym.robot import RobotParams
 
 

@@ -8,6 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from omr_gym.backend import MATH, casadi_ops
+from omr_gym.path_spec import make_path
 from omr_gym.paths import (
     Circle,
     FigureEight,
@@ -17,7 +18,6 @@ from omr_gym.paths import (
     TangentOrientation,
     WaypointPath,
     _sampled_max_curvature,
-    make_path,
     random_closed_curve,
 )
 
