@@ -25,9 +25,9 @@ sys.path.insert(0, str(ROOT))
 from harness.baselines import (  # noqa: E402
     EVAL_EPISODES,
     EVALUATIONS,
+    cached_mpc_reference,
     checkpoints,
     evaluate_controller,
-    mpc_reference,
     plot_learning_curves,
     seed_table,
     selected_model,
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
 
     budgets = {algo: int(float(recipe_hyperparams(algo)["n_timesteps"])) for algo in args.algos}
     budgets.update({k: int(v) for k, v in (item.split("=") for item in args.steps)})
-    reference = mpc_reference(args.out / "mpc15.json")
+    reference = cached_mpc_reference(args.out / "mpc15.json")
     store = args.out / "results.json"
     rows = json.loads(store.read_text()) if store.is_file() else []
     for algo in args.algos:

@@ -40,11 +40,11 @@ __all__ = [
     "HELD_OUT_PATHS",
     "HELD_OUT_SEEDS",
     "Run",
+    "cached_mpc_reference",
     "checkpoints",
     "ended_early",
     "episodes",
     "evaluate_controller",
-    "mpc_reference",
     "plot_learning_curves",
     "ratios",
     "saturated_fraction",
@@ -130,7 +130,7 @@ def _held_out_record(eps: Sequence[Any]) -> dict[str, list[Any]]:
     }
 
 
-def mpc_reference(cache: str | os.PathLike[str], horizon: int = 15) -> dict[str, Any]:
+def cached_mpc_reference(cache: str | os.PathLike[str], horizon: int = 15) -> dict[str, Any]:
     """MPC``horizon``'s costs on the evaluation episodes, computed once and cached as JSON.
 
     Args:
@@ -270,7 +270,7 @@ def ratios(result: Mapping[str, Any], reference: Mapping[str, Any]) -> dict[str,
 
     Args:
         result: From :func:`evaluate_controller`.
-        reference: MPC15's (:func:`mpc_reference`).
+        reference: MPC15's (:func:`cached_mpc_reference`).
 
     Returns:
         ``{"paper": r, "eight": r, "circle": r, "random": r, "held_out": r}`` (what was run).

@@ -17,7 +17,7 @@ import numpy as np
 
 from harness.files import write_text_atomic
 from omr_gym.paths import Path
-from omr_gym.render import VIRTUAL_COLOR, draw_path, draw_robot
+from omr_gym.render import VIRTUAL_COLOR, draw_robot, plot_path
 from omr_gym.robot import RobotParams
 
 __all__ = ["SNAPSHOT_PERIOD", "figure_png", "plot_comparison", "plot_episode", "save_figure"]
@@ -52,7 +52,7 @@ def plot_snapshots(
     ax, trace: Mapping[str, np.ndarray], path: Path, robot: RobotParams, period: float = SNAPSHOT_PERIOD
 ) -> None:
     """Panel (a): the path, the robot's trajectory and snapshots every ``period`` s."""
-    draw_path(ax, path)
+    plot_path(ax, path)
     pose = trace["pose"]
     ax.plot(pose[:, 0], pose[:, 1], color="#4c72b0", linewidth=1.0, label="robot trajectory", zorder=2)
     idx = _snapshot_indices(trace["t"], period)
@@ -174,7 +174,7 @@ def plot_comparison(runs: Mapping[str, tuple[Mapping[str, np.ndarray], Path]], q
     for n, (name, (trace, path)) in enumerate(runs.items()):
         c = colors(n % 10)
         if not any(path is p for p in drawn_paths):
-            draw_path(ax_xy, path, label="reference path" if not drawn_paths else None)
+            plot_path(ax_xy, path, label="reference path" if not drawn_paths else None)
             drawn_paths.append(path)
         t, pose, e = trace["t"], trace["pose"], trace["errors"]
         ax_xy.plot(pose[:, 0], pose[:, 1], color=c, linewidth=1.0, label=name)

@@ -13,15 +13,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from omr_gym import ENV_ID
+from omr_gym import ENV_ID, EPISODE_STEPS
 from omr_gym.controller import Controller
 from omr_gym.rollout import Episode, rollout
 
 __all__ = ["episode_summary", "evaluate_policy_vs_mpc", "mpc_reference", "paper_episode", "paper_line"]
-
-#: Steps of an evaluation episode (60 s at 0.05 s).
-EPISODE_STEPS = 1200
-
 
 def episode_summary(episode: Episode) -> dict[str, Any]:
     """``cost``, ``travel`` (m), ``saturated`` (steps), ``steps`` and ``terminated`` of an episode."""

@@ -27,7 +27,7 @@ import numpy as np
 from omr_gym.paths import Path, PathFrame
 from omr_gym.robot import RobotParams, wheel_jacobian
 
-__all__ = ["Renderer", "RobotArtist", "draw_path", "draw_robot", "wheel_positions"]
+__all__ = ["Renderer", "RobotArtist", "draw_robot", "plot_path", "wheel_positions"]
 
 FRAME_SIZE = (480, 480)  # pixels (height, width) of an rgb_array frame
 DPI = 100
@@ -136,7 +136,7 @@ def draw_robot(
     return artist
 
 
-def draw_path(ax, path: Path, n: int = 600, **kwargs):
+def plot_path(ax, path: Path, n: int = 600, **kwargs):
     """Draw ``path`` as a dashed line on ``ax``; returns the Line2D."""
     pts = path.sample(n)
     if path.closed:
@@ -205,7 +205,7 @@ class Renderer:
             return
         if self._path_line is not None:
             self._path_line.remove()
-        self._path_line = draw_path(self._ax, self.path)
+        self._path_line = plot_path(self._ax, self.path)
         xmin, xmax, ymin, ymax = path_extent(self.path)
         self._ax.set_xlim(xmin, xmax)
         self._ax.set_ylim(ymin, ymax)

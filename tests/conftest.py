@@ -1,4 +1,4 @@
-"""Shared fixtures and helpers: the env id, env factories and the rollout helper.
+"""Shared fixtures and helpers: the env id, env factories and the drive helper.
 
 The fast loop is ``python -m pytest -m "not slow"``; the README's test command runs
 everything.
@@ -15,7 +15,6 @@ import pytest
 from hypothesis import settings
 
 import omr_gym
-from omr_gym.rollout import Episode, rollout
 
 ENV_ID = omr_gym.ENV_ID
 
@@ -46,12 +45,6 @@ def drive(env: gym.Env, agent: Any, steps: int, seed: int = 0) -> tuple[np.ndarr
         if terminated or truncated:
             break
     return np.array(actions), obs, info
-
-
-def paper_episode(agent_factory: Any, **env_kwargs: Any) -> Episode:
-    """One 60 s episode from the paper's start: ``agent_factory(env)`` builds the agent."""
-    env = make_env(**env_kwargs)
-    return rollout(env, agent_factory(env), options={"scenario": "paper"})
 
 
 @pytest.fixture
