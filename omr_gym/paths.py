@@ -400,8 +400,24 @@ class Path(ABC):
 
     @abstractmethod
     def curve(self, t, xp=NUMPY):
-        """Arc length of the whole path, m."""
-        """(x, y, dx/dt, dy/dt, d2x/dt2, d2y/dt2) of the curve at its own parameter t."""
+        """The curve c(t) and its first two derivatives at the path's own parameter t.
+
+        This is what a new path implements (with :attr:`length` and :meth:`parameter`);
+        :meth:`frame` derives the tangent angle phi_d and the curvature kappa from it.  It
+        must use only ``xp`` operations (``xp.sin``, ``xp.sqrt``, ``xp.where``, arithmetic:
+        :mod:`omr_gym.backend`), so that one body runs on floats (``MATH``), NumPy arrays
+        (``NUMPY``) and CasADi symbols (``casadi_ops()``, the MPC's prediction model).
+
+        Args:
+            t: The curve parameter (unitless or in the curve's own unit), a float, an
+                array of any shape or a CasADi expression.
+            xp: The array namespace of ``t``.
+
+        Returns:
+            ``(x, y, dx/dt, dy/dt, d2x/dt2, d2y/dt2)``, each of the type and shape of ``t``:
+            the position in m and its first and second derivatives in t (m per unit of t
+            and m per unit of t squared).
+        """
 
     @abstractmethod
     def parameter(self, s, xp=NUMPY):
