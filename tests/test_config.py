@@ -9,8 +9,8 @@ from dataclasses import fields
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ENV_ID
 
+from omr_gym import ENV_ID
 from omr_gym.config import CONFIG_KWARGS, PAPER, EnvConfig, Observation, make_config
 from omr_gym.control_law import ControlGains
 from omr_gym.robot import RobotParams

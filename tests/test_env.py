@@ -11,9 +11,8 @@ from gymnasium.utils.env_checker import check_env
 from numpy.testing import assert_allclose
 
 import omr_gym
-from omr_gym import OMRPathFollowEnv
+from omr_gym import ENV_ID, OMRPathFollowEnv
 
-ENV_ID = "OMRPathFollow-v0"
 INFO_KEYS = {
     "s",
     "pose",
@@ -157,7 +156,8 @@ def test_seeded_determinism():
     a, la = rollout(7)
     b, lb = rollout(7)
     c, lc = rollout(8)
-    assert_allclose(a, b, rtol=0, atol=0) and la == lb
+    assert_allclose(a, b, rtol=0, atol=0)
+    assert la == lb
     assert not np.allclose(a, c) and la != lc
 
 

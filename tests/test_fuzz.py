@@ -39,11 +39,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import lockstep
 from hypothesis import HealthCheck, assume, currently_in_test_context, event, given, settings
 from hypothesis import strategies as st
 
-import omr_gym
-from omr_gym.config import make_config
+from omr_gym import ENV_ID
 from omr_gym.cost import SATURATION_TOLERANCE
 from omr_gym.guard import WheelLimitGuard
 from omr_gym.info import INFO_KEYS, STATE_KEYS, STEP_KEYS, TRUTH_KEY
@@ -62,7 +62,6 @@ from omr_gym.robot import RobotParams, body_from_wheels
 from omr_gym.saturation import saturate
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
-ENV_ID = omr_gym.ENV_ID
 SCALE = max(1, int(os.environ.get("OMR_FUZZ_SCALE", "1")))
 TOL = SATURATION_TOLERANCE
 #: Numeric info keys (all but the reset's Path object), with their declared shapes.
@@ -402,69 +401,51 @@ def test_wheel_limit_guard_keeps_commanded_wheels_within_q_max(kwargs, path, see
 
 
 # ----------------------------------------------------------------------------- the batched env
-def lockstep(kwargs, specs, theta_d, seed, options, actions, max_steps) -> dict[str, int]:
-    """The batched env against N single envs (sub-env i: seed + i), actions (T, N) as given."""
+def batched_lockstep(kwargs, specs, theta_d, seed, options, actions, max_steps) -> dict[str, int]:
+    """The batched env against N single envs (sub-env i: seed + i), actions (T, N) as given.
+
+    :func:`conftest.lockstep` compares them at every step; each single env's own resets and
+    steps are checked here against every invariant of the single env.
+    """
     n = len(specs)
     venv = OMRPathFollowVectorEnv(
         num_envs=n, paths=specs, theta_d=theta_d, max_episode_steps=max_steps, **SAME_STEP, **kwargs
     )
-    singles = [gym.make(ENV_ID, path=p, theta_d=theta_d, max_episode_steps=max_steps, **kwargs) for p in specs]
     cfg, space = venv.config, venv.single_observation_space
     if any(off_open_path(options, p) for p in venv.paths):
         with pytest.raises(ValueError, match="must lie on the open path"):
             venv.reset(seed=seed, options=options)
         return {}
-    obs, infos = venv.reset(seed=seed, options=options)
-    assert venv.observation_space.contains(obs)
-    prev = []
-    for i, env in enumerate(singles):
-        o, info = env.reset(seed=seed + i, options=options)
-        check_state(cfg, space, o, info)
-        assert_close(obs[i], o, "obs")
-        for key in NUMERIC_STATE_KEYS:
-            assert_close(infos[key][i], info[key], key)
-        prev.append(info)
-    counts = {"off_path": 0, "path_end": 0, "truncated": 0, "saturated": 0}
-    for a in actions:
-        obs, rewards, terminated, truncated, infos = venv.step(a)
-        assert obs.dtype == np.float32 and venv.observation_space.contains(obs)
-        assert rewards.shape == (n,) and np.all(np.isfinite(rewards))
-        for i, env in enumerate(singles):
-            action = a[i]
-            step = env.step(action)
-            check_step(cfg, env.unwrapped.path, space, prev[i], action, step)
-            o, r, te, tr, info = step
-            # Termination decides; whether the time limit also ran out on a terminating step
-            # is compared only when the episode did not terminate (one full CI run found the
-            # two envs disagreeing there once, not reproduced outside that run).
-            assert (bool(terminated[i]), bool(truncated[i] and not terminated[i])) == (te, tr and not te)
-            assert rewards[i] == pytest.approx(r, rel=LOCKSTEP_TOL, abs=LOCKSTEP_TOL)
-            done = te or tr
-            step_infos = infos["final_info"] if done else infos
-            for key in (*STEP_ONLY, *NUMERIC_STATE_KEYS):
-                assert_close(step_infos[key][i], info[key], key)
-            for key in ("saturated", "off_path", "path_end"):
-                counts[key] += bool(info[key])
-            if done:
-                counts["truncated"] += bool(tr and not te)
-                assert infos["_final_obs"][i] and infos["_final_info"][i] and infos["_path"][i]
-                # masked at the top level (or left out when no sub-env is running)
-                assert not any(k in infos and infos["_" + k][i] for k in STEP_ONLY)
-                assert_close(infos["final_obs"][i], o, "final_obs")
-                assert space.contains(infos["final_obs"][i])
-                o, info = env.reset()
-                check_state(cfg, space, o, info)
-                assert infos["path"][i].length == pytest.approx(info["path"].length, rel=0, abs=1e-12)
-            else:
-                assert all(infos["_" + k][i] for k in (*STEP_ONLY, *NUMERIC_STATE_KEYS))
-            assert_close(obs[i], o, "obs")
-            for key in NUMERIC_STATE_KEYS:
-                assert_close(infos[key][i], info[key], key)
-            for field in info[TRUTH_KEY]:
-                assert_close(infos[TRUTH_KEY][i][field], info[TRUTH_KEY][field], f"truth.{field}")
-            prev[i] = info
-    record(counts)
-    return counts
+    prev: dict[int, dict[str, Any]] = {}
+
+    def on_reset(i: int, obs: np.ndarray, info: dict[str, Any]) -> None:
+        check_state(cfg, space, obs, info)
+        prev[i] = info
+
+    def on_step(i: int, path: Path, action: Any, step: tuple[Any, ...]) -> None:
+        check_step(cfg, path, space, prev[i], action, step)
+        prev[i] = step[4]
+
+    counts = lockstep(
+        venv,
+        lambda i: gym.make(ENV_ID, path=specs[i], theta_d=theta_d, max_episode_steps=max_steps, **kwargs),
+        actions,
+        seed=seed,
+        options=options,
+        keys=(*STEP_ONLY, *NUMERIC_STATE_KEYS, "path"),
+        truth=True,
+        atol=LOCKSTEP_TOL,
+        rtol=LOCKSTEP_TOL,
+        # Termination decides; whether the time limit also ran out on a terminating step is
+        # compared only when the episode did not terminate (one full CI run found the two
+        # envs disagreeing there once, not reproduced outside that run).
+        truncation_when_terminated=False,
+        on_reset=on_reset,
+        on_step=on_step,
+    )
+    out = {key: counts[key] for key in ("off_path", "path_end", "truncated", "saturated")}
+    record(out)
+    return out
 
 
 def stable_dt(kwargs: dict[str, Any]) -> None:
@@ -509,7 +490,7 @@ def test_batched_env_equals_single_envs_under_arbitrary_configurations(kwargs, t
     specs = data.draw(st.lists(per_env, min_size=n, max_size=n), label="specs")
     steps = data.draw(st.integers(30, 80), label="steps")
     max_steps = data.draw(st.integers(3, 25), label="max_episode_steps")
-    lockstep(kwargs, specs, theta_d, seed, options, action_matrix(data, kwargs["u_max"], steps, n), max_steps)
+    batched_lockstep(kwargs, specs, theta_d, seed, options, action_matrix(data, kwargs["u_max"], steps, n), max_steps)
 
 
 @fuzz_settings(2)
@@ -518,7 +499,7 @@ def test_batched_env_equals_single_envs_on_random_curves(kwargs, seed, data):
     stable_dt(kwargs)
     # Sub-env 0 draws a new curve at every reset (at least one autoreset); sub-env 1 shares
     # the batch on a circle, so the law runs on two groups of paths.
-    lockstep(kwargs, ["random", "circle"], None, seed, None, action_matrix(data, kwargs["u_max"], 30, 2), 20)
+    batched_lockstep(kwargs, ["random", "circle"], None, seed, None, action_matrix(data, kwargs["u_max"], 30, 2), 20)
 
 
 def test_lockstep_sees_every_kind_of_episode_end():
@@ -527,7 +508,7 @@ def test_lockstep_sees_every_kind_of_episode_end():
     rng = np.random.default_rng(0)
     actions = list(rng.uniform(-0.1, 0.5, size=(120, 3, 1)))
     specs = [Line(0.3), "circle", Circle(0.3)]
-    counts = lockstep({"max_distance": 0.5, "saturation": "priority"}, specs, None, 3, None, actions, 50)
+    counts = batched_lockstep({"max_distance": 0.5, "saturation": "priority"}, specs, None, 3, None, actions, 50)
     assert all(counts.values()), counts
 
 
@@ -565,12 +546,21 @@ def test_priority_saturation_warns_nothing_with_a_large_q_max():
         venv.step(np.zeros((2, 1)))  # u_R = 0: nothing commanded, nothing to saturate
 
 
-def test_config_fuzz_strategy_builds_valid_configs():
-    # The strategy above must stay within what EnvConfig accepts (else the fuzz tests skip).
+def test_every_setting_the_config_strategy_draws_is_the_one_the_env_runs_with():
+    # The fuzz tests above build their envs from configs(): a drawn setting the env dropped,
+    # renamed or defaulted would silently fuzz the defaults instead.
     @settings(max_examples=50, deadline=None)
     @given(configs())
-    def build(kwargs):
-        cfg = make_config(**kwargs)
-        assert cfg.u_ref <= cfg.u_max
+    def check(kwargs):
+        cfg = gym.make(ENV_ID, **kwargs).unwrapped.config
+        for name, value in kwargs.items():
+            if name == "q_max":
+                assert cfg.robot.q_max == value
+            elif name in ("robot", "gains"):
+                assert {field: getattr(getattr(cfg, name), field) for field in value} == value, name
+            elif name in ("saturation", "integrator", "observation"):
+                assert getattr(cfg, name).value == value, name
+            else:
+                assert getattr(cfg, name) == (tuple(value) if name == "Q" else value), name
 
-    build()
+    check()

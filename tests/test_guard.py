@@ -5,9 +5,9 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ENV_ID
 
 from agents.constant import ConstantSpeedAgent
+from omr_gym import ENV_ID
 from omr_gym.backend import MATH
 from omr_gym.guard import GUARD_MARGIN, GuardedAgent, WheelLimitGuard, guard_speed
 from omr_gym.rollout import rollout

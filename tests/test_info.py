@@ -5,9 +5,10 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ENV_ID
 
-from omr_gym.info import INFO_KEYS, RESET_KEYS, STATE_KEYS, STEP_KEYS
+from omr_gym import ENV_ID
+from omr_gym.info import INFO_KEYS, RESET_KEYS, STATE_KEYS, STEP_KEYS, TRUTH_FIELDS
+from omr_gym.paths import Path
 from omr_gym.sb3 import SB3VecEnv
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
@@ -38,9 +39,35 @@ def test_batched_env_returns_the_same_keys_stacked():
     assert {k for k in infos["final_info"] if not k.startswith("_")} == set(STATE_KEYS) | set(STEP_KEYS)
 
 
+#: The SI units an info value may be given in.
+UNITS = {"m", "rad", "m/s", "rad/s"}
+
+
 def test_every_key_has_a_unit_or_says_it_has_none_and_a_meaning():
     assert len({k.name for k in INFO_KEYS}) == len(INFO_KEYS)
     assert all(k.when in ("state", "reset", "step") and k.meaning for k in INFO_KEYS)
+    for name, unit, shape in [(k.name, k.unit, k.shape) for k in INFO_KEYS] + [
+        (f"truth.{f}", u, s) for f, s, u, _ in TRUTH_FIELDS
+    ]:
+        if not unit:  # "" says the value has no unit: a flag, a cost, a factor or an object
+            continue
+        parts = [part.strip() for part in unit.split(",")]
+        assert set(parts) <= UNITS, (name, unit)
+        # one unit for the value, or one per component of a vector
+        assert len(parts) == 1 or (len(shape) == 1 and len(parts) == shape[0]), (name, unit, shape)
+
+
+def test_keys_with_a_unit_hold_numbers_and_the_others_flags_costs_or_objects():
+    env = gym.make(ENV_ID, perturbation="mild")
+    _, reset_info = env.reset(seed=0)
+    _, _, _, _, step_info = env.step(np.array([0.2], np.float32))
+    info = {**reset_info, **step_info}
+    for key in INFO_KEYS:
+        value = info[key.name]
+        if key.unit:
+            assert np.asarray(value).dtype.kind == "f", (key.name, value)
+        else:
+            assert isinstance(value, (bool, dict, Path)) or key.name.startswith("cost_"), (key.name, value)
 
 
 def test_sb3_adapter_refuses_keys_it_cannot_give_at_every_step():

@@ -17,10 +17,9 @@ from agents.mpc import MPCAgent
 from agents.mpc_plant import ROBUST_MARGINS, PlantModel, PlantMPCAgent, robust_margin, robust_plant
 from agents.oracle import OracleAgent, true_plant
 from harness.catalogue import UnknownAgentError, agent_spec, make_agent
+from omr_gym import ENV_ID
 from omr_gym.info import TRUTH_KEY
 from omr_gym.perturbation import PRESETS, PerturbationPreset
-
-ENV_ID = "OMRPathFollow-v0"
 
 #: One perturbation at a time, then all together (noise off: the prediction can be exact).
 PLANTS = {

@@ -7,8 +7,8 @@ from collections import Counter
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ENV_ID
 
+from omr_gym import ENV_ID
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
 CHOICE = ["eight", "circle", "random"]

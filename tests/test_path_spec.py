@@ -7,10 +7,11 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ENV_ID, WAYPOINTS
+from conftest import WAYPOINTS
 
 from agents.bc import make_path_spec
 from harness.settings import EvaluationError, build_config, resolve_path
+from omr_gym import ENV_ID
 from omr_gym.path_spec import PathKind, UnknownPathError, make_path, parse_path_spec
 from omr_gym.paths import PATH_NAMES, Circle, FigureEight, Line, WaypointPath
 from omr_gym.vector_env import OMRPathFollowVectorEnv

@@ -242,11 +242,18 @@ def test_random_curve_matches_the_original_construction(seed):
     assert len(curve._map.k) <= ref["terms"]
 
 
-def test_eight_series_keeps_its_terms():
+def test_the_eight_series_holds_only_the_harmonics_that_matter():
+    # The eight's two lobes are images of each other half a lap apart (t(s + L/2) = t(s) + T/2),
+    # so the periodic part of t(s) has only even harmonics: the series must hold none of the
+    # vanishing odd ones, nor any harmonic below its 1e-13 T tolerance, since every term costs
+    # the MPC's symbolic t(s) an evaluation.  (Its accuracy: test_t_of_s_inverts_the_arc_length,
+    # and the table against the series: test_fourier_table_matches_the_series.)
     eight = FigureEight()
-    assert len(eight._map.k) == 83
-    assert eight._map.k[-1] == 168.0
-    assert eight._map._size == 16384
+    series = eight._map
+    s = np.linspace(0.0, eight.length / 2, 50)
+    assert_allclose(series(s + eight.length / 2), series(s) + eight.period / 2, rtol=0, atol=1e-12)
+    assert series.k.size > 0 and np.all(series.k % 2 == 0)
+    assert np.all(np.hypot(series.a, series.b) > 1e-13 * eight.period)
 
 
 def test_random_curve_distribution_stays_in_the_documented_ranges():

@@ -10,9 +10,10 @@ import pathlib
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import ENV_ID
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from conftest import lockstep
+from gymnasium.vector import AutoresetMode
 
+from omr_gym import ENV_ID
 from omr_gym.config import make_config
 from omr_gym.control_law import LawOutput
 from omr_gym.dynamics import Integrator
@@ -268,13 +269,6 @@ def test_the_history_observation_holds_the_commands_in_flight():
 
 
 # ---------------------------------------------------------------- batched = single envs
-def _truth_equal(a, b, mask) -> None:
-    for field, *_ in TRUTH_FIELDS:
-        np.testing.assert_allclose(
-            np.asarray(a[field][mask], float), np.asarray(b[field][mask], float), rtol=0, atol=1e-12, err_msg=field
-        )
-
-
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 @pytest.mark.parametrize(
     "kwargs",
@@ -290,34 +284,19 @@ def test_lockstep_with_sync_vector_env_under_perturbations(mode, kwargs):
     n, max_steps = 3, 40
     kwargs = {"max_distance": 0.6, **kwargs}
     batched = OMRPathFollowVectorEnv(num_envs=n, max_episode_steps=max_steps, autoreset_mode=mode, **kwargs)
-    sync = SyncVectorEnv(
-        [lambda: gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs) for _ in range(n)], autoreset_mode=mode
+    rng = np.random.default_rng(2)
+    # > NOISE_BLOCK steps: new noise blocks drawn mid-episode too
+    actions = [rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32) for _ in range(150)]
+    counts = lockstep(
+        batched,
+        lambda i: gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs),
+        actions,
+        seed=21,
+        mode=mode,
+        keys=("pose", "wheel_speeds_commanded", "wheel_speeds_applied", "action"),
+        truth=True,
     )
-    ob, ib = batched.reset(seed=21)
-    os_, is_ = sync.reset(seed=21)
-    np.testing.assert_allclose(ob, os_, rtol=0, atol=1e-12)
-    _truth_equal(ib[TRUTH_KEY], is_[TRUTH_KEY], np.ones(n, bool))
-    rng, ends = np.random.default_rng(2), 0
-    for _ in range(150):  # > NOISE_BLOCK steps: new noise blocks drawn mid-episode too
-        actions = rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32)
-        ob, rb, tb, trb, ib = batched.step(actions)
-        os_, rs, ts, trs, is_ = sync.step(actions)
-        np.testing.assert_allclose(ob, os_, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(rb, rs, rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(tb, ts)
-        np.testing.assert_array_equal(trb, trs)
-        np.testing.assert_array_equal(ib["_truth"], is_["_truth"])
-        _truth_equal(ib[TRUTH_KEY], is_[TRUTH_KEY], ib["_truth"])
-        for key in ("pose", "wheel_speeds_commanded", "wheel_speeds_applied", "action"):
-            if key in ib:
-                mask = ib["_" + key]
-                np.testing.assert_allclose(ib[key][mask], is_[key][mask], rtol=0, atol=1e-12, err_msg=key)
-        if mode is AutoresetMode.SAME_STEP and (tb | trb).any():
-            done = tb | trb
-            np.testing.assert_allclose(np.stack(ib["final_obs"][done]), np.stack(is_["final_obs"][done]), atol=1e-12)
-            _truth_equal(ib["final_info"][TRUTH_KEY], is_["final_info"][TRUTH_KEY], done)
-        ends += int((tb | trb).sum())
-    assert ends >= 2 * n
+    assert counts["ends"] >= 2 * n
 
 
 def test_batched_sub_env_i_is_the_single_env_seeded_seed_plus_i():

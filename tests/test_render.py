@@ -10,10 +10,9 @@ import numpy as np
 import pytest
 
 import omr_gym
+from omr_gym import ENV_ID
 from omr_gym.render import FRAME_SIZE, Renderer, wheel_positions
 from omr_gym.robot import RobotParams, wheel_jacobian
-
-ENV_ID = "OMRPathFollow-v0"
 
 
 @pytest.fixture

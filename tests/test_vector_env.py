@@ -5,14 +5,19 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import lockstep
 from gymnasium.vector import AutoresetMode
 
 import omr_gym
+from omr_gym import ENV_ID
 from omr_gym.sb3 import SB3VecEnv
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
-ENV_ID = "OMRPathFollow-v0"
 SEED = 123
+
+
+#: The info keys compared with the single envs at every step.
+KEYS = ("pose", "s", "path", "wheel_speeds_commanded", "wheel_speeds_applied", "cost_tracking", "speed", "saturated")
 
 
 def _lockstep(n: int, steps: int, seed: int = SEED, actions_seed: int = 0, **kwargs):
@@ -26,37 +31,11 @@ def _lockstep(n: int, steps: int, seed: int = SEED, actions_seed: int = 0, **kwa
         autoreset_mode="same-step",
         **kwargs,
     )
-    singles = [gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs) for _ in range(n)]
-    obs, infos = venv.reset(seed=seed)
-    for i, env in enumerate(singles):
-        o, info = env.reset(seed=seed + i)
-        np.testing.assert_allclose(obs[i], o, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(infos["pose"][i], info["pose"], rtol=0, atol=1e-12)
-        assert infos["path"][i].length == pytest.approx(info["path"].length, abs=1e-12)
     rng = np.random.default_rng(actions_seed)
-    counts = {"terminated": 0, "truncated": 0, "saturated": 0}
-    for _ in range(steps):
-        actions = rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32)  # some get clipped
-        obs, rewards, terminated, truncated, infos = venv.step(actions)
-        for i, env in enumerate(singles):
-            o, r, te, tr, info = env.step(actions[i])
-            assert (te, tr) == (bool(terminated[i]), bool(truncated[i]))
-            assert rewards[i] == pytest.approx(r, rel=0, abs=1e-12)
-            step_info = infos["final_info"] if (te or tr) else infos
-            for key in ("wheel_speeds_commanded", "wheel_speeds_applied", "cost_tracking", "speed"):
-                np.testing.assert_allclose(step_info[key][i], info[key], rtol=0, atol=1e-12, err_msg=key)
-            assert bool(step_info["saturated"][i]) == info["saturated"]
-            counts["saturated"] += info["saturated"]
-            if te or tr:
-                np.testing.assert_allclose(infos["final_obs"][i], o, rtol=0, atol=1e-12)
-                counts["terminated"] += te
-                counts["truncated"] += tr and not te
-                o, info = env.reset()
-                assert infos["_final_obs"][i] and infos["_path"][i]
-            np.testing.assert_allclose(obs[i], o, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(infos["pose"][i], info["pose"], rtol=0, atol=1e-12)
-            assert infos["s"][i] == pytest.approx(info["s"], rel=0, abs=1e-12)
-    return counts
+    actions = [rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32) for _ in range(steps)]  # some get clipped
+    return lockstep(
+        venv, lambda i: gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs), actions, seed=seed, keys=KEYS
+    )
 
 
 @pytest.mark.parametrize(
@@ -73,6 +52,15 @@ def test_lockstep_with_single_envs_across_resets(kwargs):
     counts = _lockstep(4, 150, max_episode_steps=40, max_distance=0.6, **kwargs)
     assert counts["terminated"] > 0 and counts["truncated"] > 0
     assert counts["saturated"] > 0
+
+
+def test_the_lockstep_fails_on_a_batched_env_that_differs():
+    # The comparison itself: a batched env on another path, or with another reward, is caught.
+    actions = [np.full((2, 1), 0.3, np.float32)] * 5
+    for batched_kwargs, match in (({"path": "circle"}, "pose"), ({"wheel_penalty": 5.0}, "reward")):
+        venv = OMRPathFollowVectorEnv(num_envs=2, autoreset_mode="same-step", **batched_kwargs)
+        with pytest.raises(AssertionError, match=match):
+            lockstep(venv, lambda i: gym.make(ENV_ID), actions, seed=0, keys=KEYS)
 
 
 def test_lockstep_random_paths():

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
-import omr_gym
+from omr_gym import ENV_ID
 from omr_gym.hyperparams import recipe
 from omr_gym.rollout import rollout
 
@@ -23,7 +23,6 @@ pytest.importorskip("rl_zoo3", reason="the zoo extra is not installed (pip insta
 
 ROOT = Path(__file__).resolve().parents[1]
 ALGOS = ("ppo", "sac", "td3")
-ENV_ID = omr_gym.ENV_ID
 
 
 def _zoo(*args: str, timeout: float, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
