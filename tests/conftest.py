@@ -43,6 +43,12 @@ def drive(env: gym.Env, agent: Any, steps: int, seed: int = 0) -> tuple[np.ndarr
 
 
 # ---------------------------------------------------------------- the batched env in lockstep
+def uniform_actions(n: int, steps: int, seed: int) -> list[np.ndarray]:
+    """``steps`` float32 actions (n, 1) uniform in [-0.05, 0.45] m/s: some outside the box, clipped."""
+    rng = np.random.default_rng(seed)
+    return [rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32) for _ in range(steps)]
+
+
 #: What :func:`lockstep` counts (every key present, zero when it never happened).
 LOCKSTEP_COUNTS = ("ends", "terminated", "truncated", "saturated", "off_path", "path_end")
 

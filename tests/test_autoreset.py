@@ -5,7 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import lockstep
+from conftest import lockstep, uniform_actions
 from gymnasium.vector import AutoresetMode
 
 from omr_gym import ENV_ID
@@ -19,12 +19,10 @@ KEYS = ("s", "pose", "tracking_errors", "max_feasible_speed", "saturated", "cost
 def test_lockstep_with_sync_vector_env(mode, kwargs):
     n, max_steps = 4, 30
     batched = OMRPathFollowVectorEnv(num_envs=n, max_episode_steps=max_steps, autoreset_mode=mode, **kwargs)
-    rng = np.random.default_rng(1)
-    actions = [rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32) for _ in range(100)]
     counts = lockstep(
         batched,
         lambda i: gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs),
-        actions,
+        uniform_actions(n, 100, seed=1),
         seed=7,
         mode=mode,
         keys=KEYS,

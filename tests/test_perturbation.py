@@ -10,7 +10,7 @@ import pathlib
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import lockstep
+from conftest import lockstep, uniform_actions
 from gymnasium.vector import AutoresetMode
 
 from omr_gym import ENV_ID
@@ -284,13 +284,10 @@ def test_lockstep_with_sync_vector_env_under_perturbations(mode, kwargs):
     n, max_steps = 3, 40
     kwargs = {"max_distance": 0.6, **kwargs}
     batched = OMRPathFollowVectorEnv(num_envs=n, max_episode_steps=max_steps, autoreset_mode=mode, **kwargs)
-    rng = np.random.default_rng(2)
-    # > NOISE_BLOCK steps: new noise blocks drawn mid-episode too
-    actions = [rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32) for _ in range(150)]
     counts = lockstep(
         batched,
         lambda i: gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs),
-        actions,
+        uniform_actions(n, 150, seed=2),  # > NOISE_BLOCK steps: new noise blocks drawn mid-episode too
         seed=21,
         mode=mode,
         keys=("pose", "wheel_speeds_commanded", "wheel_speeds_applied", "action"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import lockstep
+from conftest import lockstep, uniform_actions
 from gymnasium.vector import AutoresetMode
 
 import omr_gym
@@ -31,8 +31,7 @@ def _lockstep(n: int, steps: int, seed: int = SEED, actions_seed: int = 0, **kwa
         autoreset_mode="same-step",
         **kwargs,
     )
-    rng = np.random.default_rng(actions_seed)
-    actions = [rng.uniform(-0.05, 0.45, size=(n, 1)).astype(np.float32) for _ in range(steps)]  # some get clipped
+    actions = uniform_actions(n, steps, actions_seed)
     return lockstep(
         venv, lambda i: gym.make(ENV_ID, max_episode_steps=max_steps, **kwargs), actions, seed=seed, keys=KEYS
     )
