@@ -19,6 +19,7 @@ from omr_gym.rollout import Episode, rollout
 
 __all__ = ["episode_summary", "evaluate_policy_vs_mpc", "mpc_reference", "paper_episode", "paper_line"]
 
+
 def episode_summary(episode: Episode) -> dict[str, Any]:
     """``cost``, ``travel`` (m), ``saturated`` (steps), ``steps`` and ``terminated`` of an episode."""
     return {

@@ -47,8 +47,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from omr_gym import ENV_ID
 
 __all__ = [
@@ -81,6 +79,8 @@ def recipe_hyperparams(algo: str) -> dict[str, Any]:
     Raises:
         ValueError: No recipe for ``algo``, or one without an ``OMRPathFollow-v0`` entry.
     """
+    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+
     from omr_gym.hyperparams import recipe
 
     path = recipe(algo)
@@ -104,6 +104,8 @@ def eval_env_kwargs_args(algo: str) -> list[str]:
 
 
 def _conf_env_kwargs(conf_file: str) -> dict[str, Any]:
+    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+
     recipes = yaml.safe_load(Path(conf_file).read_text()) or {}
     return dict((recipes.get(ENV_ID) or {}).get("env_kwargs") or {})
 
@@ -203,6 +205,8 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
         FileNotFoundError: No model there.
         ValueError: Observation normalisation, or a model that does not fit the env.
     """
+    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+
     from agents.loading import OBSERVATION_SIZES
     from agents.policy import PolicyAgent
 
@@ -246,6 +250,8 @@ def _option(args: Sequence[str], names: tuple[str, ...], default: str) -> str:
 
 def _saved_env_kwargs_args(args: Sequence[str]) -> list[str]:
     """``--env-kwargs`` from the run's saved config: rl-zoo3's record_video reads only the command's."""
+    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+
     try:
         run = run_directory(
             _option(args, ("-f", "--folder"), "rl-trained-agents"),

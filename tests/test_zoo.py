@@ -13,13 +13,13 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
 
 from omr_gym import ENV_ID
 from omr_gym.hyperparams import recipe
 from omr_gym.rollout import rollout
 
 pytest.importorskip("rl_zoo3", reason="the zoo extra is not installed (pip install -e .[zoo])")
+yaml = pytest.importorskip("yaml", reason="PyYAML is not installed (pip install -e .[zoo])")
 
 ROOT = Path(__file__).resolve().parents[1]
 ALGOS = ("ppo", "sac", "td3")
