@@ -344,7 +344,7 @@ def test_a_failing_task_on_ray_fails_like_in_the_pool(local_ray):
 
 @pytest.mark.slow  # a Ray instance and an MPC grid interrupted by SIGINT
 @pytest.mark.timeout(240)
-@pytest.mark.skipif(not (HAS_RAY and HAS_MPC), reason="needs ray and agents.mpc")
+@pytest.mark.skipif(not (HAS_RAY and HAS_MPC), reason="needs ray (the [cluster] extra) and agents.mpc")
 def test_ctrl_c_on_ray_exits_130_and_writes_nothing(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -371,7 +371,7 @@ def test_ctrl_c_on_ray_exits_130_and_writes_nothing(tmp_path):
 
 def test_ray_cluster_not_running_is_exit_1(tmp_path):
     if not HAS_RAY:
-        pytest.skip("ray is not installed")
+        pytest.skip("ray is not installed (the [cluster] extra)")
     out = tmp_path / "never"
     with socket.socket() as probe:  # a loopback port nobody listens on
         probe.bind(("127.0.0.1", 0))
@@ -391,7 +391,7 @@ def test_ray_cluster_not_running_is_exit_1(tmp_path):
 
 @pytest.mark.slow  # a private Ray instance: about 10 s
 @pytest.mark.timeout(240)
-@pytest.mark.skipif(not HAS_RAY, reason="ray is not installed")
+@pytest.mark.skipif(not HAS_RAY, reason="ray is not installed (the [cluster] extra)")
 def test_cli_table1_on_a_local_ray_instance_matches_the_pool(tmp_path):
     args = ["--agents", "VC,FS", "--seeds", "2", "--episode-seconds", "1", "--no-plots", "--workers", "2"]
     pool = run_cli(*args, "--out", str(tmp_path / "pool"))
@@ -403,7 +403,9 @@ def test_cli_table1_on_a_local_ray_instance_matches_the_pool(tmp_path):
 
 @pytest.mark.slow  # a private Ray instance: about 8 s
 @pytest.mark.timeout(240)
-@pytest.mark.skipif(not (HAS_RAY and importlib.util.find_spec("stable_baselines3")), reason="needs ray and SB3")
+@pytest.mark.skipif(
+    not (HAS_RAY and importlib.util.find_spec("stable_baselines3")), reason="needs ray (the [cluster] extra) and SB3"
+)
 def test_a_failing_rollout_on_ray_exits_1_with_one_line(tmp_path):
     models = tmp_path / "models"
     models.mkdir()
