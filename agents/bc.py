@@ -32,14 +32,14 @@ import gymnasium as gym
 import numpy as np
 
 from agents.constant import FeasibleSpeedAgent
-from agents.policy import forward
+from agents.mlp import Layer, forward
 from omr_gym import ENV_ID
 from omr_gym.choices import Choice
 from omr_gym.closed_loop import make_env_path
 from omr_gym.controller import Controller
 from omr_gym.guard import GuardedAgent
 from omr_gym.history import CommandHistory
-from omr_gym.paths import Circle
+from omr_gym.path_spec import PathKind, parse_path_spec
 from omr_gym.rollout import rollout
 
 __all__ = [
@@ -62,9 +62,6 @@ if TYPE_CHECKING:
     from stable_baselines3.common.policies import (
         ActorCriticPolicy,  # torch: only the fit needs it, not the demonstration workers
     )
-
-#: NumPy MLP layers (weight, bias, activation), as :func:`agents.policy.numpy_mlp` gives them.
-Layers = list[tuple[np.ndarray, np.ndarray, str]]
 
 
 @dataclass(frozen=True)
@@ -119,10 +116,25 @@ class Expert(Choice):
     FEASIBLE = "feasible"  # the largest feasible u_R (agents.constant), for quick tests
 
 
-def make_path_spec(spec: str) -> str | Circle:
-    """The env's ``path`` argument for a task path spec (``"circle:R"`` -> a Circle of radius R)."""
-    if spec.startswith("circle:"):
-        return Circle(radius=float(spec.split(":", 1)[1]))
+def make_path_spec(spec: str) -> str:
+    """The env's ``path`` argument for a task path spec: the spec itself, checked.
+
+    A task's path is a name or a sized spec (``"circle:R"``) of the env's grammar
+    (:func:`omr_gym.path_spec.parse_path_spec`), which the env takes as it is; equal specs
+    share one path object in the batched env.
+
+    Args:
+        spec: The task path spec.
+
+    Returns:
+        ``spec``.
+
+    Raises:
+        ValueError: A spec the grammar refuses, or one that is not a name or a sized spec.
+    """
+    kind = parse_path_spec(spec).kind if isinstance(spec, str) else None
+    if kind not in (PathKind.NAMED, PathKind.SIZED):
+        raise ValueError(f"a task path is a path name or 'circle:<radius m>' / 'line:<length m>', got {spec!r}")
     return spec
 
 
@@ -146,11 +158,11 @@ def make_expert(name: str | Expert, env: gym.Env, jit: bool = True) -> Controlle
 class MLPAgent:
     """The learner that drives in DAgger: the deterministic mean action of a NumPy MLP.
 
-    The layers are :func:`agents.policy.numpy_mlp`'s; u_R is clipped to [0, u_max], with no
+    The layers are :func:`agents.mlp.numpy_mlp`'s; u_R is clipped to [0, u_max], with no
     guard (wrap the agent in an :class:`omr_gym.guard.GuardedAgent` for it).
     """
 
-    def __init__(self, layers: Layers, u_max: float) -> None:
+    def __init__(self, layers: list[Layer], u_max: float) -> None:
         self.layers = layers
         self.u_max = float(u_max)
 
@@ -222,7 +234,7 @@ class _Job:
     expert: Expert
     observation: str
     env_kwargs: dict[str, Any]
-    learner: Layers | None
+    learner: list[Layer] | None
     guard: bool
     gamma: float
     return_horizon: int
@@ -273,7 +285,9 @@ def _task_env(job: _Job) -> tuple[RewardLog, Controller]:
     if key not in _CACHE:
         observation = "extended" if job.history else job.observation
         spec = job.task.path
-        path: Any = spec if spec == "random" else _PATHS.setdefault(spec, make_env_path(make_path_spec(spec), None, 0))
+        if spec not in _PATHS:  # "random" stays a spec: a new curve at every reset
+            _PATHS[spec] = spec if spec == "random" else make_env_path(make_path_spec(spec), None, 0)
+        path: Any = _PATHS[spec]
         base = gym.make(ENV_ID, path=path, observation=observation, max_episode_steps=10**9, **kwargs)
         env = RewardLog(CommandHistory(base, job.history, job.design) if job.history else base)
         expert_key = (spec, job.expert, job.observation, job.history, tuple(sorted(job.env_kwargs.items())))
@@ -342,7 +356,7 @@ def collect(
     expert: str | Expert = Expert.MPC15,
     observation: str = "extended",
     workers: int = 2,
-    learner: Layers | None = None,
+    learner: list[Layer] | None = None,
     guard: bool = True,
     gamma: float = 0.99,
     return_horizon: int = 300,
@@ -360,7 +374,7 @@ def collect(
         expert: the labelling expert (an :class:`Expert` or its name).
         observation: the env's observation variant.
         workers: processes (1: in this process).
-        learner: NumPy MLP layers (:func:`agents.policy.numpy_mlp`) that drive instead of the
+        learner: NumPy MLP layers (:func:`agents.mlp.numpy_mlp`) that drive instead of the
             expert (DAgger), through the wheel-limit guard (:class:`omr_gym.guard.GuardedAgent`)
             if ``guard``.
         guard: see ``learner``.

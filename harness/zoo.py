@@ -47,8 +47,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from omr_gym import ENV_ID
 
 __all__ = [
@@ -81,6 +79,8 @@ def recipe_hyperparams(algo: str) -> dict[str, Any]:
     Raises:
         ValueError: No recipe for ``algo``, or one without an ``OMRPathFollow-v0`` entry.
     """
+    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+
     from omr_gym.hyperparams import recipe
 
     path = recipe(algo)
@@ -104,6 +104,8 @@ def eval_env_kwargs_args(algo: str) -> list[str]:
 
 
 def _conf_env_kwargs(conf_file: str) -> dict[str, Any]:
+    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+
     recipes = yaml.safe_load(Path(conf_file).read_text()) or {}
     return dict((recipes.get(ENV_ID) or {}).get("env_kwargs") or {})
 
@@ -203,7 +205,10 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
         FileNotFoundError: No model there.
         ValueError: Observation normalisation, or a model that does not fit the env.
     """
-    from agents.policy import OBSERVATION_SIZES, PolicyAgent
+    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+
+    from agents.loading import OBSERVATION_SIZES
+    from agents.policy import PolicyAgent
 
     path = Path(model)
     run = path if path.is_dir() else path.parent
@@ -230,11 +235,10 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
 
 def _observation_of(zip_path: Path) -> str:
     """The observation variant of a plain SB3 zip, from its observation space's size."""
-    from agents.policy import OBSERVATION_SIZES, _read_zip, _spaces_of_data
+    from agents.loading import observation_size, spaces_of_data, variant_of_size
+    from agents.model_files import read_zip
 
-    raw, _ = _read_zip(zip_path)
-    size = int(_spaces_of_data(raw)[0].shape[0])
-    return next((name for name, n in OBSERVATION_SIZES.items() if n == size), "errors")
+    return variant_of_size(observation_size(spaces_of_data(read_zip(zip_path)[0])[0]))
 
 
 def _option(args: Sequence[str], names: tuple[str, ...], default: str) -> str:
@@ -246,6 +250,8 @@ def _option(args: Sequence[str], names: tuple[str, ...], default: str) -> str:
 
 def _saved_env_kwargs_args(args: Sequence[str]) -> list[str]:
     """``--env-kwargs`` from the run's saved config: rl-zoo3's record_video reads only the command's."""
+    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+
     try:
         run = run_directory(
             _option(args, ("-f", "--folder"), "rl-trained-agents"),

@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from omr_gym.backend import NUMPY, new_named
+from omr_gym.validation import is_number
 
 __all__ = [
     "Circle",
@@ -39,10 +40,10 @@ __all__ = [
     "StarCurve",
     "TangentOrientation",
     "WaypointPath",
-    "make_path",
     "random_closed_curve",
 ]
 
+#: The built-in paths' names (:mod:`omr_gym.path_spec` builds them from a spec).
 PATH_NAMES = ("eight", "circle", "line", "random")
 
 
@@ -138,7 +139,7 @@ def _as_orientation(orientation) -> Orientation:
         return ConstantOrientation()
     if isinstance(orientation, Orientation):
         return orientation
-    if isinstance(orientation, (int, float)) and not isinstance(orientation, bool):
+    if is_number(orientation):
         return ConstantOrientation(float(orientation))
     if callable(orientation):
         raise ValueError(
@@ -399,8 +400,24 @@ class Path(ABC):
 
     @abstractmethod
     def curve(self, t, xp=NUMPY):
-        """Arc length of the whole path, m."""
-        """(x, y, dx/dt, dy/dt, d2x/dt2, d2y/dt2) of the curve at its own parameter t."""
+        """The curve c(t) and its first two derivatives at the path's own parameter t.
+
+        This is what a new path implements (with :attr:`length` and :meth:`parameter`);
+        :meth:`frame` derives the tangent angle phi_d and the curvature kappa from it.  It
+        must use only ``xp`` operations (``xp.sin``, ``xp.sqrt``, ``xp.where``, arithmetic:
+        :mod:`omr_gym.backend`), so that one body runs on floats (``MATH``), NumPy arrays
+        (``NUMPY``) and CasADi symbols (``casadi_ops()``, the MPC's prediction model).
+
+        Args:
+            t: The curve parameter (unitless or in the curve's own unit), a float, an
+                array of any shape or a CasADi expression.
+            xp: The array namespace of ``t``.
+
+        Returns:
+            ``(x, y, dx/dt, dy/dt, d2x/dt2, d2y/dt2)``, each of the type and shape of ``t``:
+            the position in m and its first and second derivatives in t (m per unit of t
+            and m per unit of t squared).
+        """
 
     @abstractmethod
     def parameter(self, s, xp=NUMPY):
@@ -711,7 +728,7 @@ def random_closed_curve(
         max_curvature: the curvature bound in 1/m.  The analytic peak decides; within
             1e-5 relative above the bound, the 20001-sample estimate in arc length of
             earlier versions decides, so that a seed draws the same curve as before.
-        orientation: the desired orientation profile (see :func:`make_path`).
+        orientation: the desired orientation profile (see :meth:`omr_gym.path_spec.PathSpec.build`).
 
     Returns:
         The :class:`StarCurve`, with its t(s) series built.
@@ -837,32 +854,3 @@ class WaypointPath(Path):
         state = self.__dict__.copy()
         state["_casadi"] = None
         return state
-
-
-def make_path(spec="eight", rng: np.random.Generator | int | None = None, orientation=None) -> Path:
-    """A path from a name, a :class:`Path`, or an N x 2 waypoint array.
-
-    Names: ``"eight"`` (the paper's, Eq. 14), ``"circle"`` (radius 1 m), ``"line"``
-    (10 m along x), ``"random"`` (a random smooth closed curve drawn from ``rng``).
-    """
-    if isinstance(spec, Path):
-        if orientation is not None:
-            raise ValueError("pass the orientation to the Path object itself, not beside it")
-        return spec
-    if isinstance(spec, str):
-        if spec == "eight":
-            return FigureEight(orientation=orientation)
-        if spec == "circle":
-            return Circle(orientation=orientation)
-        if spec == "line":
-            return Line(orientation=orientation)
-        if spec == "random":
-            return random_closed_curve(rng, orientation=orientation)
-        raise ValueError(
-            f"unknown path {spec!r}; valid names: {', '.join(PATH_NAMES)}, a Path object or an N x 2 waypoint array"
-        )
-    if isinstance(spec, (np.ndarray, list, tuple)):
-        return WaypointPath(spec, orientation=orientation)
-    raise ValueError(
-        f"unknown path {spec!r}; valid names: {', '.join(PATH_NAMES)}, a Path object or an N x 2 waypoint array"
-    )

@@ -12,7 +12,7 @@ from omr_gym.backend import MATH
 from omr_gym.config import make_config
 from omr_gym.dynamics import State, evaluate_law
 from omr_gym.observation import observation_space, observe
-from omr_gym.paths import make_path
+from omr_gym.path_spec import make_path
 
 
 def _evaluation(x: float, y: float, theta: float, s: float):  # type: ignore[no-untyped-def]
