@@ -153,15 +153,19 @@ class SB3VecEnv(VecEnv):
         """Call a method of the batched env, which acts on every sub-env at once.
 
         ``reset`` on some sub-envs only is supported (through the env's ``reset_mask``);
-        any other method with a subset of ``indices`` is refused rather than silently
-        applied to every sub-env.
+        it starts the episode statistics (return, length) of the sub-envs it resets afresh,
+        as ``Monitor`` does on a reset.  Any other method with a subset of ``indices`` is
+        refused rather than silently applied to every sub-env.
         """
         idx = self._indices(indices)
-        if method_name == "reset" and len(idx) != self.num_envs:
+        if method_name == "reset":
             mask = np.zeros(self.num_envs, dtype=bool)
             mask[idx] = True
-            options = {**dict(method_kwargs.pop("options", None) or {}), "reset_mask": mask}
-            result = self.venv.reset(*method_args, options=options, **method_kwargs)
+            if not mask.all():
+                method_kwargs["options"] = {**dict(method_kwargs.get("options") or {}), "reset_mask": mask}
+            result = self.venv.reset(*method_args, **method_kwargs)
+            self._returns[mask] = 0.0
+            self._lengths[mask] = 0
             return [result for _ in idx]
         if len(idx) != self.num_envs:
             raise ValueError(

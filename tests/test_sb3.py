@@ -55,3 +55,29 @@ def test_episode_statistics_as_monitor_records_them():
     np.testing.assert_allclose([i["episode"]["r"] for i in infos], total, rtol=1e-5)
     mean, std = evaluate_policy(ConstantPolicy(), venv, n_eval_episodes=4, warn=True)
     assert mean < 0 and np.isfinite(std)
+
+
+@pytest.mark.parametrize("indices", [[0], None])
+def test_a_reset_through_env_method_starts_the_episode_statistics_afresh(indices):
+    """As SB3's Monitor does: the episode after a reset counts from that reset only."""
+    venv = SB3VecEnv(OMRPathFollowVectorEnv(num_envs=2, max_episode_steps=10))
+    venv.seed(5)
+    venv.reset()
+    action = np.full((2, 1), 0.2, np.float32)
+    since_start = np.zeros(2)
+    for _ in range(4):
+        since_start += venv.step(action)[1]
+    venv.env_method("reset", indices=indices)
+    reset = [0, 1] if indices is None else indices
+    since_start[reset] = 0.0
+    ends: dict[int, dict] = {}
+    for _ in range(10):
+        _, rewards, dones, infos = venv.step(action)
+        for i in range(2):
+            if i not in ends:
+                since_start[i] += rewards[i]
+                if dones[i]:
+                    ends[i] = infos[i]["episode"]
+    assert ends[0]["l"] == 10  # 10 steps after the reset, not 14
+    assert ends[1]["l"] == 10  # sub-env 1 ran its own 10 steps (6 after sub-env 0's reset under [0])
+    np.testing.assert_allclose([ends[0]["r"], ends[1]["r"]], since_start, rtol=1e-5)
