@@ -49,9 +49,6 @@ state, also after the cast to the action space's float32.
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field, fields, replace
@@ -60,6 +57,7 @@ from typing import Any, NamedTuple
 import casadi as ca
 import numpy as np
 
+from agents.jit import NoCompiler, compile_function
 from omr_gym.backend import MATH, casadi_ops
 from omr_gym.cost import speed_cost, tracking_cost
 from omr_gym.dynamics import Drive, State, advance, evaluate_law
@@ -761,24 +759,17 @@ def _compile(fn: ca.Function, inputs, outputs, flags) -> tuple[ca.Function, bool
 
 
 def _jit(fn: ca.Function, inputs, outputs, flags) -> tuple[ca.Function, bool]:
-    """One compilation of ``fn`` (:func:`_compile`), or ``fn`` when there is no compiler."""
-    directory = tempfile.mkdtemp(prefix="omr_mpc_jit_")
-    opts: dict[str, Any] = {
-        "jit": True,
-        "compiler": "shell",
-        "jit_cleanup": False,
-        "jit_temp_suffix": True,
-        "jit_name": "omr_mpc",
-        "jit_options": {"flags": list(flags), "verbose": False, "cleanup": False, "directory": directory + os.sep},
-    }
+    """One compilation of ``fn`` (:func:`_compile`), or ``fn`` when there is no compiler.
+
+    :func:`agents.jit.compile_function` compiles ``fn`` itself (``inputs`` and ``outputs``
+    are its own).  Only a missing or failing compiler falls back to CasADi's virtual
+    machine (slower but equivalent); an interrupted compilation raises, never falls back.
+    """
     try:
-        compiled = ca.Function(fn.name() + "_jit", inputs, outputs, opts)
-        return compiled, True
-    except RuntimeError as exc:  # no compiler: the virtual machine is slower but equivalent
+        return compile_function(fn, flags), True
+    except NoCompiler as exc:
         warnings.warn(f"MPC model compilation failed, using CasADi's virtual machine: {exc}", stacklevel=3)
         return fn, False
-    finally:  # the shared object is loaded by now; its files are not needed any more
-        shutil.rmtree(directory, ignore_errors=True)
 
 
 # --------------------------------------------------------------------------------------
