@@ -273,9 +273,11 @@ _PATHS: dict[str, Any] = {}
 _EXPERTS: dict[tuple[Any, ...], Controller] = {}
 
 
-def _worker_setup() -> None:
+def _worker_setup(initializer: Callable[..., None] | None = None, initargs: tuple[Any, ...] = ()) -> None:
     # One BLAS / torch thread per worker: the workers themselves are the parallelism.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if initializer is not None:
+        initializer(*initargs)
 
 
 def _task_env(job: _Job) -> tuple[RewardLog, Controller]:
@@ -337,17 +339,27 @@ def _rollout(job: _Job) -> Demonstrations:
 
 
 @contextlib.contextmanager
-def worker_pool(workers: int) -> Iterator[Any]:
+def worker_pool(
+    workers: int, initializer: Callable[..., None] | None = None, initargs: tuple[Any, ...] = ()
+) -> Iterator[Any]:
     """Worker processes for several :func:`collect` calls (None for ``workers`` <= 1).
 
     The workers keep their envs and experts (the MPC's compiled model, a few seconds of C
     compilation per path and process) from one call to the next, so the demonstrations and
     the DAgger rounds of a run compile each path's model once per process, not once per call.
+    The processes are ended (SIGTERM) when the block ends, also on an exception.
+
+    Args:
+        workers: processes.
+        initializer: a picklable function each worker runs first, with ``initargs``
+            (the training harness's signal handling and parent watch,
+            :func:`harness.signals.worker_init`); None: none.
+        initargs: its arguments.
     """
     if workers <= 1:
         yield None
         return
-    with mp.get_context("spawn").Pool(workers, initializer=_worker_setup) as pool:
+    with mp.get_context("spawn").Pool(workers, initializer=_worker_setup, initargs=(initializer, initargs)) as pool:
         yield pool
 
 

@@ -2,9 +2,14 @@
 
 Each task is one :func:`omr_gym.rollout.rollout` of a catalogue agent on a fresh env
 (:func:`run_episode`).  :func:`run_grid` runs tasks in this process, across processes or
-on a Ray cluster (:mod:`harness.ray_backend`); a failing task or Ctrl-C stops the others at
-once (queued tasks are cancelled and the worker processes terminated), so neither waits
+on a Ray cluster (:mod:`harness.ray_backend`); a failing task, Ctrl-C or SIGTERM stops the
+others at once (queued tasks are cancelled and the worker processes ended), so none waits
 for the rest of the grid.  Every task is seeded, so the three give the same numbers.
+
+The pool's workers are set up by :func:`harness.signals.worker_init`: they leave Ctrl-C to
+this process, unwind and end on SIGTERM, die with this process however it ends (SIGKILL
+included), and keep their temporary files (the MPC's builds) in one folder that is removed
+with the pool.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import os
 import shutil
 import signal
 import tempfile
+import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -21,6 +27,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from harness import signals
 from harness.catalogue import AgentKind, AgentSpec, load_policy, make_agent, make_env
 from harness.settings import EvalConfig
 from omr_gym.backend import MATH
@@ -47,6 +54,10 @@ T = TypeVar("T")
 R = TypeVar("R")
 Number = int | float
 POLL_SECONDS = 0.1  # how often the parent wakes while the workers run
+#: Seconds a stopped worker has to end after SIGTERM before it is killed (SIGKILL).
+STOP_SECONDS = 2.0
+#: The prefix of the workers' temporary folder (the MPC's builds), removed with the pool.
+WORKERS_PREFIX = "omr-eval-workers-"
 
 
 class RolloutError(RuntimeError):
@@ -178,36 +189,40 @@ def _run_task(task: Task) -> EpisodeResult:
     return run_episode(task.spec, task.config, task.seed, task.keep_trace)
 
 
-def _init_worker(tmpdir: str) -> None:
-    """Set a worker up so that :func:`_stop` can end it and everything it started."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    if hasattr(os, "setpgrp"):
-        os.setpgrp()  # its own process group: the MPC's compiler runs die with the worker
-    tempfile.tempdir = tmpdir  # temporary files (the MPC's JIT folders) go where the parent cleans
-
-
-def _kill(proc: BaseProcess) -> None:
-    """Terminate a worker process and its process group (what it started)."""
+def _kill(proc: BaseProcess, signum: int) -> None:
+    """Send ``signum`` to a worker's process group (the worker and what it started)."""
     if proc.pid is None:
         return
     try:
         if hasattr(os, "killpg") and os.getpgid(proc.pid) == proc.pid:
-            os.killpg(proc.pid, signal.SIGTERM)
+            os.killpg(proc.pid, signum)
             return
     except ProcessLookupError:
         return
-    proc.terminate()
+    if signum == signal.SIGKILL:
+        proc.kill()
+    else:
+        proc.terminate()
 
 
 def _stop(pool: ProcessPoolExecutor) -> None:
-    """Cancel the queued tasks and terminate the running ones without waiting for them."""
+    """Cancel the queued tasks and end the running ones without waiting for them to finish.
+
+    SIGTERM first (a worker unwinds: its compiler killed, its folders removed), SIGKILL for
+    a worker still alive :data:`STOP_SECONDS` later.
+    """
     # The executor has no way to stop a running task; its worker processes are private.
     processes = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
-        _kill(proc)
+        _kill(proc, signal.SIGTERM)
+    deadline = time.monotonic() + STOP_SECONDS
     for proc in processes:
-        proc.join(timeout=5)
+        proc.join(timeout=max(0.0, deadline - time.monotonic()))
+    for proc in processes:
+        if proc.is_alive():
+            _kill(proc, signal.SIGKILL)
+            proc.join(timeout=1.0)
 
 
 def _failure(label: str, exc: BaseException) -> RolloutError:
@@ -248,13 +263,18 @@ def _run_parallel(
     fn: Callable[[T], R], tasks: Sequence[T], workers: int, label: Callable[[T], str], tick: Callable[[], None]
 ) -> list[R]:
     results: list[Any] = [None] * len(tasks)
-    tmpdir = tempfile.mkdtemp(prefix="omr-eval-workers-")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), initializer=_init_worker, initargs=(tmpdir,))
+    tmpdir = tempfile.mkdtemp(prefix=WORKERS_PREFIX)
+    pool: ProcessPoolExecutor | None = None
     try:
-        futures = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+        with signals.blocked():  # the workers start deaf to signals until worker_init
+            pool = ProcessPoolExecutor(
+                max_workers=min(workers, len(tasks)), initializer=signals.worker_init, initargs=(os.getpid(), tmpdir)
+            )
+            futures = {pool.submit(signals.run_in_worker, fn, t): i for i, t in enumerate(tasks)}
         _collect(futures, results, [label(t) for t in tasks], tick)
-    except BaseException:  # a failed rollout or Ctrl-C: stop the rest now, not after the queue
-        _stop(pool)
+    except BaseException:  # a failed rollout or a stop signal: end the rest now, not after the queue
+        if pool is not None:
+            _stop(pool)
         raise
     else:
         pool.shutdown(wait=True)

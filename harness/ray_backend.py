@@ -10,9 +10,13 @@ packages must be installed on every node.
 
 Failures behave as in the pool: the first failing task stops the others (the queued and
 running tasks are cancelled, their workers ended) and raises one line naming the task;
-Ctrl-C does the same and raises :class:`KeyboardInterrupt`.  A Ray instance this process
-started (``"local"``) is shut down afterwards; from a cluster it joined, only this process
-disconnects.
+Ctrl-C or SIGTERM does the same and raises :class:`KeyboardInterrupt`
+(:class:`harness.signals.Interrupted`; ``ray.init`` replaces the SIGTERM handler, which is
+put back).  A Ray instance this process started (``"local"``) is shut down afterwards, also
+when the start itself is interrupted; from a cluster it joined, only this process
+disconnects.  The processes of a local instance end with this one even when it is killed
+(SIGKILL): Ray's own parent-death signal ends most of them, and a reaper started here
+(:func:`_tie_local_instance`) the agents that Ray leaves running for minutes.
 
 A ``"local"`` instance stays on the loopback interface: Ray's own switch
 ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (set here, unless already set, before Ray is
@@ -24,13 +28,18 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import socket
+import subprocess
+import sys
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import agents
 import harness
 import omr_gym
+from agents.tied import TiedProcess, start_tied
+from harness import signals
 
 __all__ = ["LOCAL", "ClusterError", "RayUnavailableError", "import_ray", "run_on_ray", "runtime_env"]
 
@@ -41,6 +50,8 @@ LOCAL = "local"
 POLL_SECONDS = 0.1  # how often the driver wakes while the tasks run (Ctrl-C lands then)
 #: How long to wait for a TCP connection to an explicit head address before giving up.
 PROBE_SECONDS = 5.0
+#: Seconds cancelled tasks have to unwind before their workers are killed.
+CANCEL_SECONDS = 1.0
 
 
 #: Ray's switch that, off, keeps a single-machine instance on 127.0.0.1.
@@ -119,21 +130,104 @@ def _connect(ray: Any, address: str, workers: int) -> bool:
     options: dict[str, Any] = {"logging_level": logging.ERROR, "log_to_driver": False, "runtime_env": runtime_env()}
     if address == LOCAL:
         options.update(num_cpus=max(1, workers), include_dashboard=False)
+    ours = signals.installed()  # ray.init replaces SIGTERM's handler with sys.exit(SIGTERM)
     try:
         ray.init(address=address, **options)
+    except SystemExit as exc:  # Ray's SIGTERM handler, while init ran
+        _shutdown(ray)
+        if ours and exc.code == signal.SIGTERM:
+            raise signals.Interrupted(signal.SIGTERM) from None
+        raise
     except Exception as exc:  # no cluster at the address, a refused connection, a bad address
+        _shutdown(ray)
         text = " ".join(str(exc).split())[:300] or type(exc).__name__
         raise ClusterError(f"cannot start or reach Ray at {address!r}: {type(exc).__name__}: {text}") from exc
+    except BaseException:  # a stop signal while Ray starts: what it started goes too
+        _shutdown(ray)
+        raise
+    finally:
+        if ours:
+            signals.install_again()
     return True
 
 
-def _cancel(ray: Any, refs: Sequence[Any]) -> None:
-    """Cancel the tasks, ending the workers of running ones, without waiting for them."""
-    for ref in refs:
+def _shutdown(ray: Any) -> None:
+    """Disconnect (and end a local instance) after a failed or interrupted start."""
+    try:
+        ray.shutdown()
+    except Exception:  # a start that got nowhere: nothing to end
+        pass
+
+
+def _tie_local_instance() -> TiedProcess | None:
+    """A reaper that kills the local instance's processes should this process end without shutting it down.
+
+    Ray ties its own processes to this one, but when this process is killed (SIGKILL) its
+    dashboard and runtime-env agents outlive it by minutes; the reaper
+    (:func:`agents.tied.start_tied`) kills every process of the instance still running
+    then, each checked by its start time (a reused process id is left alone).  Linux
+    only (/proc); None elsewhere, or when it cannot be started.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    checks = [
+        f's=$(cat /proc/{pid}/stat 2>/dev/null) && s=${{s##*) }} && set -- $s && [ "${{20}}" = {start} ] '
+        f"&& kill -KILL {pid}"
+        for pid, start in _descendants(os.getpid())
+    ]
+    try:
+        return start_tied(
+            ["sleep", "2147483647"],
+            on_exit="; ".join(checks) or ":",
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    except OSError:
+        return None
+
+
+def _descendants(root: int) -> list[tuple[int, str]]:
+    """(pid, start time in clock ticks) of every process below ``root``, read from /proc."""
+    parents: dict[int, tuple[int, str]] = {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
         try:
-            ray.cancel(ref, force=True)
-        except Exception:  # already finished or gone: nothing to stop
-            pass
+            with open(f"/proc/{entry.name}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        parents[int(entry.name)] = (int(fields[1]), fields[19])
+    found, frontier = [], {root}
+    while frontier:
+        children = {pid for pid, (ppid, _) in parents.items() if ppid in frontier}
+        found += [(pid, parents[pid][1]) for pid in sorted(children)]
+        frontier = children
+    return found
+
+
+def _cancel(ray: Any, refs: Sequence[Any]) -> None:
+    """Cancel the tasks: interrupt the running ones, then end the workers of those still running.
+
+    A running task first gets ``KeyboardInterrupt`` (it unwinds: the MPC's compiler is
+    killed and its folder removed); whatever has not ended :data:`CANCEL_SECONDS` later is
+    force-cancelled (its worker is killed).
+    """
+    for ref in refs:
+        _cancel_one(ray, ref, force=False)
+    try:
+        _, running = ray.wait(list(refs), num_returns=len(refs), timeout=CANCEL_SECONDS)
+    except Exception:  # the connection is going: force what is left
+        running = list(refs)
+    for ref in running:
+        _cancel_one(ray, ref, force=True)
+
+
+def _cancel_one(ray: Any, ref: Any, force: bool) -> None:
+    try:
+        ray.cancel(ref, force=force)
+    except Exception:  # already finished or gone: nothing to stop
+        pass
 
 
 def run_on_ray(
@@ -168,6 +262,7 @@ def run_on_ray(
     if not tasks:
         return []
     started = _connect(ray, address, workers)
+    reaper = _tie_local_instance() if started and address == LOCAL else None
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(fn)
         refs = [remote.remote(task) for task in tasks]
@@ -192,5 +287,7 @@ def run_on_ray(
             raise
         return results
     finally:
+        if reaper is not None:
+            reaper.kill()  # first: an ended reaper kills nothing
         if started:
             ray.shutdown()
