@@ -4,7 +4,9 @@ Every file is written through a uniquely named temporary file in its own folder 
 into place with :func:`os.replace`, so a reader never sees a partial file and two writers
 never share a temporary name.  :class:`OutputDir` goes further for a whole run: it checks
 the folder before any work, stages every file of the run in a fresh hidden sibling folder,
-and swaps them in under a lock, so the folder always holds one run's files.
+and swaps them in under a lock, so the folder always holds one run's files.  A stop signal
+during the swap takes effect after it (:func:`harness.signals.deferred`); a folder that
+cannot take the files (a full or vanished disk) keeps them elsewhere (:class:`PublishError`).
 """
 
 from __future__ import annotations
@@ -26,24 +28,45 @@ from typing import Any
 import numpy as np
 
 from agents.model_files import replace_atomically
+from harness import signals
 
 __all__ = [
+    "KEPT_PREFIX",
     "OutputDir",
     "OutputDirError",
+    "PublishError",
     "check_output_dir",
     "json_ready",
     "json_text",
     "machine_description",
     "new_run_id",
+    "os_error_text",
     "write_json_atomic",
     "write_text_atomic",
 ]
 
 STAGING_PREFIX = ".evaluate-run-"
+#: The prefix of the folder under $TMPDIR that keeps a run's files its output folder refused.
+KEPT_PREFIX = "omr-eval-kept-"
 
 
 class OutputDirError(ValueError):
     """An output folder that cannot take the run's files; the message is one line."""
+
+
+class PublishError(RuntimeError):
+    """Writing a run's files into its folder failed; the message (one line) says where they are kept.
+
+    Attributes:
+        folder: the output folder.
+        kept: the folder holding the run's files instead, or None when they could not be
+            kept either.
+    """
+
+    def __init__(self, message: str, folder: Path, kept: Path | None) -> None:
+        super().__init__(message)
+        self.folder = folder
+        self.kept = kept
 
 
 def write_text_atomic(filename: str | os.PathLike[str], text: str | bytes) -> None:
@@ -173,24 +196,45 @@ class OutputDir:
         """Put ``files`` ({relative name: content}) into the folder as one run's output.
 
         Every file is written to a fresh hidden staging folder inside the output folder,
-        then, under the folder's lock, moved into place with os.replace; files matching
-        an ``owned`` glob (relative, e.g. ``"figures/*.png"``) that this run did not write
-        are removed then, so no file of an earlier run is left beside this run's.
+        then, under the folder's lock and without a stop signal taking effect in between
+        (:func:`harness.signals.deferred`), moved into place with os.replace; files
+        matching an ``owned`` glob (relative, e.g. ``"figures/*.png"``) that this run did
+        not write are removed then, so no file of an earlier run is left beside this run's.
 
         Returns:
             The files written, in the order given.
+
+        Raises:
+            PublishError: the folder could not take the files (a full or vanished disk, an
+                I/O error); they are written to a new folder under $TMPDIR instead, which
+                the message names.
+            harness.signals.Interrupted: a stop signal that came during the swap, raised
+                once the files are in place (its ``note`` says so).
         """
+        try:
+            return self._publish(files, owned)
+        except OSError as exc:
+            raise _kept_elsewhere(self.path, files, exc) from exc
+
+    def _publish(self, files: dict[str, bytes], owned: Sequence[str]) -> list[Path]:
         self.path.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=self.path))
         try:
             for name, content in files.items():
                 (staging / name).parent.mkdir(parents=True, exist_ok=True)
                 write_text_atomic(staging / name, content)
-            with _locked(self.path):
-                self._remove_stale(set(files), owned)
-                for name in files:
-                    (self.path / name).parent.mkdir(parents=True, exist_ok=True)
-                    os.replace(staging / name, self.path / name)
+            moved = 0
+            try:
+                with _locked(self.path), signals.deferred():
+                    self._remove_stale(set(files), owned)
+                    for name in files:
+                        (self.path / name).parent.mkdir(parents=True, exist_ok=True)
+                        os.replace(staging / name, self.path / name)
+                        moved += 1
+            except signals.Interrupted as stop:
+                if moved == len(files):  # held back until the swap was done
+                    stop.note = f"the run's {len(files)} files were written to {self.path} first"
+                raise
         finally:
             shutil.rmtree(staging, ignore_errors=True)
         return [self.path / name for name in files]
@@ -200,3 +244,26 @@ class OutputDir:
             for old in self.path.glob(pattern):
                 if old.is_file() and old.relative_to(self.path).as_posix() not in keep:
                     old.unlink()
+
+
+def os_error_text(exc: OSError) -> str:
+    """``"<file>: <reason>"`` of an OSError (``"/out/results.json: No space left on device"``)."""
+    where = f"{exc.filename}: " if exc.filename else ""
+    return f"{where}{exc.strerror or type(exc).__name__}"
+
+
+def _kept_elsewhere(folder: Path, files: dict[str, bytes], exc: OSError) -> PublishError:
+    """Write ``files`` to a new folder under $TMPDIR; the error that names it."""
+    message = f"cannot write the run's files to {str(folder)!r} ({os_error_text(exc)})"
+    kept: Path | None = None
+    try:
+        kept = Path(tempfile.mkdtemp(prefix=KEPT_PREFIX))
+        for name, content in files.items():
+            (kept / name).parent.mkdir(parents=True, exist_ok=True)
+            (kept / name).write_bytes(content)
+    except OSError as again:
+        if kept is not None:
+            shutil.rmtree(kept, ignore_errors=True)
+        where = tempfile.gettempdir()
+        return PublishError(f"{message}; nor could they be kept in {where} ({os_error_text(again)})", folder, None)
+    return PublishError(f"{message}; the {len(files)} files are kept in {kept}", folder, kept)

@@ -37,8 +37,12 @@ and the saved models record D (``history_length``) and the perturbation
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import errno
 import json
+import os
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,9 +59,10 @@ from agents.mlp import numpy_mlp
 from agents.model_files import saved_timesteps
 from agents.oracle import delay_compensated
 from agents.policy import PolicyAgent, save_policy
+from harness import signals
 from harness.callbacks import EvaluateAgainstMPC, PeriodicCheckpoint, ProgressBar, SelectOnValidation
 from harness.dr_env import ConcatVecEnv, VecCommandHistory
-from harness.files import write_text_atomic
+from harness.files import os_error_text, write_text_atomic
 from harness.policy_eval import mpc_reference, paper_episode, paper_line
 from harness.train_options import Activation, OptionsError, TrainOptions, path_counts
 from harness.validation_set import validation_cost
@@ -72,7 +77,9 @@ __all__ = [
     "DEMO_SEED",
     "PPO_SEED",
     "Resume",
+    "RunDirError",
     "behaviour_cloning",
+    "keep_model",
     "make_vec_env",
     "prepare_resume",
     "resume",
@@ -235,7 +242,10 @@ def behaviour_cloning(model: PPO, options: TrainOptions) -> dict[str, Any]:
     Returns:
         The record stored with ``bc_omr.zip`` (sample counts, losses, learner costs).
     """
-    with worker_pool(options.workers) as pool:  # one set of processes: each compiles the MPC once per path
+    with contextlib.ExitStack() as stack:
+        with signals.blocked():  # the workers start deaf to signals until worker_init
+            # One set of processes: each compiles the MPC once per path.
+            pool = stack.enter_context(worker_pool(options.workers, signals.worker_init, (os.getpid(),)))
         return _behaviour_cloning(model, options, pool)
 
 
@@ -364,11 +374,19 @@ def train(options: TrainOptions) -> Path:
     """Run the pipeline in a new run directory; returns it (the final model is ``ppo_omr.zip``).
 
     Raises:
-        KeyboardInterrupt: Ctrl-C (during PPO, after saving a checkpoint to resume from).
+        KeyboardInterrupt: SIGINT or SIGTERM (:class:`harness.signals.Interrupted`; during
+            PPO, after saving a checkpoint to resume from).
+        RunDirError: the run directory could not take a file (the model is kept elsewhere).
     """
     start = time.perf_counter()
-    run_dir = create_run_dir(options)
+    try:
+        run_dir = create_run_dir(options)
+    except OSError as exc:
+        if not _disk_error(exc):
+            raise
+        raise RunDirError(f"cannot create a run directory in {options.output_dir}: {os_error_text(exc)}") from exc
     _say(f"run directory: {run_dir}")
+    model: PPO | None = None
     try:
         model = _start(options, run_dir)
         if options.bc_episodes > 0:
@@ -379,6 +397,10 @@ def train(options: TrainOptions) -> Path:
             report_paper("BC policy on the paper scenario:", model, options, reference)
         train_ppo(model, options, run_dir, reference, [])
         _finish(model, options, run_dir, reference)
+    except OSError as exc:
+        if model is None or not _disk_error(exc):
+            raise
+        raise keep_model(model, options, run_dir, exc) from exc
     finally:
         _wall_time(run_dir, start)
     return run_dir
@@ -398,8 +420,59 @@ def _finish(model: PPO, options: TrainOptions, run_dir: Path, reference: dict[st
 
 def _wall_time(run_dir: Path, start: float) -> None:
     elapsed = time.perf_counter() - start
-    write_text_atomic(run_dir / "wall_time.txt", f"{elapsed:.1f}\n")
+    try:
+        write_text_atomic(run_dir / "wall_time.txt", f"{elapsed:.1f}\n")
+    except OSError as exc:  # a full disk: the error that led here is the one to report
+        if not _disk_error(exc):
+            raise
     _say(f"elapsed wall time: {elapsed:.1f} s ({elapsed / 60:.1f} min)")
+
+
+# ------------------------------------------------------------------------------ a full disk
+#: The errors of a full, read-only, failing or vanished disk (a write that could not be done).
+DISK_ERRORS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.ENOENT, errno.ESTALE})
+#: The prefix of the folder under $TMPDIR that keeps the model when the run directory refuses it.
+KEPT_PREFIX = "omr-train-kept-"
+
+
+class RunDirError(RuntimeError):
+    """The run directory could not take a file; the message (one line) names it and where the model is kept.
+
+    Attributes:
+        kept: the checkpoint kept under $TMPDIR (``--resume`` continues it), or None.
+    """
+
+    def __init__(self, message: str, kept: Path | None = None) -> None:
+        super().__init__(message)
+        self.kept = kept
+
+
+def _disk_error(exc: OSError) -> bool:
+    return exc.errno in DISK_ERRORS
+
+
+def keep_model(model: BaseAlgorithm, options: TrainOptions, run_dir: Path, exc: OSError) -> RunDirError:
+    """Save ``model`` as a resumable run in a new folder under $TMPDIR; the error that names it.
+
+    The folder holds ``args.json`` and ``checkpoints/ppo_kept_<steps>_steps.zip``, so that
+    ``train.py --resume`` continues the model there.
+
+    Args:
+        model: the model to keep.
+        options: the run's options.
+        run_dir: the run directory that refused a file.
+        exc: the error.
+    """
+    message = f"cannot write into {run_dir} ({os_error_text(exc)})"
+    steps = int(model.num_timesteps)
+    try:
+        folder = Path(tempfile.mkdtemp(prefix=KEPT_PREFIX))
+        write_text_atomic(folder / "args.json", json.dumps(options.to_json(), indent=2))
+        kept = save_stage(model, folder / "checkpoints" / f"ppo_kept_{steps}_steps.zip", options, "kept")
+    except OSError as again:
+        where = tempfile.gettempdir()
+        return RunDirError(f"{message}; nor could the model be kept in {where} ({os_error_text(again)})")
+    return RunDirError(f"{message}; the model at step {steps} is kept in {kept} (--resume {kept} continues it)", kept)
 
 
 # ------------------------------------------------------------------------------ resume
@@ -481,8 +554,14 @@ def resume(plan: Resume) -> Path:
         {"checkpoint": str(plan.checkpoint), "timesteps": plan.timesteps, "total_timesteps": options.total_timesteps},
     ]
     options = dataclasses.replace(options, extra={**options.extra, "resumed": resumed})
-    write_text_atomic(run_dir / "args.json", json.dumps(options.to_json(), indent=2))
+    try:
+        write_text_atomic(run_dir / "args.json", json.dumps(options.to_json(), indent=2))
+    except OSError as exc:
+        if not _disk_error(exc):
+            raise
+        raise RunDirError(f"cannot write {run_dir / 'args.json'}: {os_error_text(exc)}; nothing trained") from exc
     _say(f"run directory: {run_dir}; resuming from step {plan.timesteps} of {options.total_timesteps}")
+    model: PPO | None = None
     try:
         torch.set_num_threads(1)
         torch.manual_seed(options.seed)
@@ -492,6 +571,10 @@ def resume(plan: Resume) -> Path:
         reference = reference_or_none(options)
         train_ppo(model, options, run_dir, reference, history)
         _finish(model, options, run_dir, reference)
+    except OSError as exc:
+        if model is None or not _disk_error(exc):
+            raise
+        raise keep_model(model, options, run_dir, exc) from exc
     finally:
         _wall_time(run_dir, start)
     return run_dir

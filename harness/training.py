@@ -3,9 +3,12 @@
 Options generated from :class:`~harness.train_options.TrainOptions`, checked before any
 work, then the pipeline (:mod:`harness.pipeline`).
 
-Exit status: 0 when the run finished, 2 on a bad option (one line on stderr, ``train.py:
-error: ...``, before the run directory is created), 130 on Ctrl-C (during PPO after
-saving a checkpoint to resume from).
+Exit status: 0 when the run finished; 1 when the run directory could not take a file (a
+full or vanished disk: one line naming the file and the folder under $TMPDIR where the
+model is kept, resumable); 2 on a bad option (one line on stderr, ``train.py: error:
+...``, before the run directory is created); 130 on SIGINT (Ctrl-C) and 143 on SIGTERM,
+during PPO after saving a checkpoint to resume from (``train.py`` installs the handling
+before its heavy imports, :func:`harness.signals.run_cli`).
 
 Modules: :mod:`harness.train_options` (the options, their defaults, help and checks),
 :mod:`harness.pipeline` (the stages, run directory, resume), :mod:`harness.callbacks`
@@ -21,7 +24,8 @@ import sys
 import typing
 from typing import Any
 
-from harness.pipeline import Resume, prepare_resume, resume, train
+from harness import signals
+from harness.pipeline import Resume, RunDirError, prepare_resume, resume, train
 from harness.train_options import OptionsError, TrainOptions
 from omr_gym.choices import Choice
 
@@ -32,8 +36,10 @@ RESUME_OPTIONS = frozenset({"resume", "total_timesteps", "progress"})
 
 _DESCRIPTION = "Behaviour cloning from the MPC, then PPO, on OMRPathFollow-v0 (CPU)."
 _EPILOG = (
-    "Exit status 2 on a bad option, before anything is written; 130 on Ctrl-C (during PPO, after saving "
-    "checkpoints/ppo_interrupted_<steps>_steps.zip, which --resume continues)."
+    "Exit status 2 on a bad option, before anything is written; 130 on Ctrl-C (SIGINT) and 143 on SIGTERM "
+    "(during PPO, after saving checkpoints/ppo_interrupted_<steps>_steps.zip, which --resume continues); 1 when "
+    "the run directory cannot take a file (a full or vanished disk: the model is kept under $TMPDIR, resumable, "
+    "in the folder the message names)."
 )
 
 
@@ -132,7 +138,7 @@ def _message(exc: OptionsError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``train.py``: returns the exit status (0 done, 2 bad option, 130 interrupted)."""
+    """``train.py``: returns the exit status (the module docstring)."""
     try:
         command = parse_command(argv)
     except OptionsError as exc:
@@ -143,7 +149,11 @@ def main(argv: list[str] | None = None) -> int:
             resume(command)
         else:
             train(command)
-    except KeyboardInterrupt:
-        print("train.py: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # SIGINT or SIGTERM (harness.signals)
+        stop = signals.interruption(exc)
+        print(f"train.py: {stop.reason}", file=sys.stderr)
+        return stop.exit_status
+    except RunDirError as exc:
+        print(f"train.py: error: {exc}", file=sys.stderr)
+        return 1
     return 0
