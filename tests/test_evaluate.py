@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
 import re
 import signal
 import subprocess
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_signals import HAS_PROC, check_stopped, evaluate_run, reason, untouched, wait_for_moment
 
 from harness.catalogue import AgentSpec
 from harness.files import OutputDir, OutputDirError, check_output_dir
@@ -28,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "evaluate.py"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 HAS_MPC = importlib.util.find_spec("agents.mpc") is not None
+needs_signals = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="needs /proc and POSIX signals")
 
 
 def run_cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
@@ -263,42 +266,56 @@ def test_progress_bar_counts_parallel_rollouts(capsys):
     assert "3/3" in capsys.readouterr().err
 
 
+@needs_signals
 @pytest.mark.skipif(not HAS_MPC, reason="agents.mpc is not installed")
-@pytest.mark.slow  # a subprocess MPC grid interrupted by SIGINT
-def test_ctrl_c_stops_parallel_rollouts_within_seconds(tmp_path):
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "results.json").write_text('{"earlier": true}\n')
-    # 400 MPC episodes: minutes of work on two workers (a process compiles each MPC once).
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            str(SCRIPT),
-            "--workers",
-            "2",
-            "--seeds",
-            "200",
-            "--agents",
-            "MPC15,MPC3",
-            "--no-plots",
-            "--out",
-            str(out),
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    time.sleep(4.0)  # the workers are building and running MPCs by now
-    assert proc.poll() is None, proc.communicate()
-    t0 = time.monotonic()
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)  # communicate also waits for anything holding stderr
-    assert time.monotonic() - t0 < 10
-    assert proc.returncode == 130, err
-    assert err.strip().splitlines() == ["evaluate.py: interrupted; nothing written"]
-    assert (out / "results.json").read_text() == '{"earlier": true}\n'
-    assert sorted(p.name for p in out.iterdir()) == ["results.json"]
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize(
+    ("moment", "signum", "group", "workers"),
+    [
+        ("imports", signal.SIGINT, True, 1),
+        ("imports", signal.SIGTERM, False, 1),
+        ("compile", signal.SIGINT, False, 1),  # once lost: system() ignored SIGINT while gcc ran
+        ("compile", signal.SIGINT, True, 1),  # once a fallback: CasADi took the killed gcc for a missing one
+        ("compile", signal.SIGTERM, False, 1),
+        pytest.param("compile", signal.SIGINT, False, 2, marks=pytest.mark.slow),
+        pytest.param("compile", signal.SIGTERM, True, 2, marks=pytest.mark.slow),
+        pytest.param("rollouts", signal.SIGINT, True, 1, marks=pytest.mark.slow),
+        pytest.param("rollouts", signal.SIGTERM, False, 2, marks=pytest.mark.slow),  # once orphaned the workers
+    ],
+    ids=lambda v: ("group" if v else "parent") if isinstance(v, bool) else getattr(v, "name", f"{v}"),
+)
+def test_evaluate_stops_at_once_with_its_workers_and_compilers(tmp_path, moment, signum, group, workers):
+    run, out = evaluate_run(tmp_path, workers, seeds=6 if workers > 1 else 3)
+    wait_for_moment(run, moment)
+    run.signal(signum, group)
+    stopped = run.stopped()
+    check_stopped(stopped, signum, line=None)
+    (line,) = stopped.stderr.strip().splitlines()
+    # During the imports the stop lands before the run, which says what it wrote.
+    expected = f"evaluate.py: {reason(signum)}"
+    assert line in (expected, f"{expected}; nothing written"), stopped.describe()
+    if moment != "imports":
+        assert line == f"{expected}; nothing written"
+    untouched(out)
+
+
+@needs_signals
+@pytest.mark.skipif(not HAS_MPC, reason="agents.mpc is not installed")
+@pytest.mark.slow  # two workers compiling the MPC
+@pytest.mark.timeout(180)
+def test_a_second_ctrl_c_changes_neither_the_status_nor_the_message(tmp_path):
+    run, out = evaluate_run(tmp_path, workers=2, seeds=6)
+    wait_for_moment(run, "compile")
+    run.signal(signal.SIGINT, group=True)
+    time.sleep(0.05)  # the first one's clean-up is running
+    try:
+        run.signal(signal.SIGINT, group=True)
+    except ProcessLookupError:  # already gone: nothing to absorb
+        pass
+    stopped = run.stopped()
+    check_stopped(stopped, signal.SIGINT, "evaluate.py: interrupted; nothing written")
+    assert len(stopped.stderr.strip().splitlines()) == 1, stopped.describe()
+    untouched(out)
 
 
 @pytest.mark.skipif(not (HAS_MPC and importlib.util.find_spec("stable_baselines3")), reason="needs the MPC and SB3")

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from cli_signals import HAS_PROC, CliRun, check_stopped, reason
 
 import omr_gym  # noqa: F401  (registers the env)
 from agents.model_files import read_metadata
@@ -18,6 +23,8 @@ from omr_gym import ENV_ID
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "ppo_omr.zip"
+needs_signals = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="needs /proc and POSIX signals")
+HAS_GCC = shutil.which("gcc") is not None
 
 
 @pytest.mark.slow
@@ -422,57 +429,37 @@ def test_save_policy_is_atomic_under_a_unique_temporary_name(tmp_path):
     assert read_metadata(target)["stage"] == "test"
 
 
-@pytest.mark.slow
-def test_ctrl_c_during_ppo_exits_130_with_a_loadable_checkpoint_that_resumes_to_the_saved_total(tmp_path):
-    import os
-    import signal
-    import time
+#: A PPO run that checkpoints every 1024 steps and does not end before it is stopped.
+TRAIN = ["--total-timesteps", "30000", "--num-envs", "4", "--n-steps", "64", "--batch-size", "64"]
+TRAIN += ["--eval-freq", "100000", "--checkpoint-freq", "1024", "--no-progress"]
 
-    cmd = [
-        sys.executable,
-        str(ROOT / "train.py"),
-        "--expert",
-        "feasible",
-        "--bc-episodes",
-        "0",
-        "--total-timesteps",
-        "4096",
-        "--num-envs",
-        "4",
-        "--n-steps",
-        "64",
-        "--batch-size",
-        "64",
-        "--eval-freq",
-        "100000",
-        "--checkpoint-freq",
-        "1024",
-        "--output-dir",
-        str(tmp_path),
-        "--no-progress",
-    ]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    lines = []
-    try:
-        for line in proc.stdout:  # the first periodic checkpoint: PPO is running
-            lines.append(line)
-            if line.startswith("checkpoint: "):
-                break
-        else:
-            raise AssertionError("".join(lines) + proc.stderr.read())
-        sent = time.monotonic()
-        os.kill(proc.pid, signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-    assert proc.returncode == 130, "".join(lines) + out + err
-    assert time.monotonic() - sent < 15
-    assert err.rstrip().endswith("train.py: interrupted")
-    (run_dir,) = tmp_path.iterdir()
+
+@needs_signals
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize(
+    ("signum", "group", "twice"),
+    [(signal.SIGINT, True, True), (signal.SIGTERM, False, False)],  # a double Ctrl-C; a scheduler's SIGTERM
+    ids=["ctrl-c-twice", "sigterm"],
+)
+def test_a_stop_during_ppo_saves_a_checkpoint_that_resumes_to_the_saved_total(tmp_path, signum, group, twice):
+    args = [*TRAIN, "--total-timesteps", "4096", "--expert", "feasible", "--bc-episodes", "0"]
+    run = CliRun("train.py", [*args, "--output-dir", str(tmp_path / "runs")], tmp_path / "tmp")
+    run.wait_for(lambda: run.printed("checkpoint: "), "the first periodic checkpoint (PPO is running)", timeout=300)
+    run.signal(signum, group)
+    if twice:
+        time.sleep(0.05)  # the checkpoint is being written
+        try:
+            run.signal(signum, group)
+        except ProcessLookupError:
+            pass
+    stopped = run.stopped()
+    check_stopped(stopped, signum, f"train.py: {reason(signum)}")
+    (run_dir,) = (tmp_path / "runs").iterdir()
     assert not (run_dir / "ppo_omr.zip").exists()
     periodic = run_dir / "checkpoints" / "ppo_1024_steps.zip"
     (interrupted,) = (run_dir / "checkpoints").glob("ppo_interrupted_*_steps.zip")
-    assert f"continue with --resume {interrupted}" in out
+    assert f"continue with --resume {interrupted}" in stopped.stdout
     for checkpoint in (periodic, interrupted):
         agent = PolicyAgent.load(checkpoint)
         assert agent.observation == "extended" and agent.guard
@@ -491,8 +478,34 @@ def test_ctrl_c_during_ppo_exits_130_with_a_loadable_checkpoint_that_resumes_to_
     assert f"resuming from step {steps} of 4096" in resumed.stdout
     final = read_metadata(run_dir / "ppo_omr.zip")
     assert 4096 <= final["timesteps"] < 4096 + 4 * 64  # the saved total, to the rollout it falls in
-    args = json.loads((run_dir / "args.json").read_text())
-    assert args["total_timesteps"] == 4096 and args["extra"]["resumed"][0]["timesteps"] == steps
+    args_json = json.loads((run_dir / "args.json").read_text())
+    assert args_json["total_timesteps"] == 4096 and args_json["extra"]["resumed"][0]["timesteps"] == steps
+
+
+@needs_signals
+@pytest.mark.timeout(120)
+def test_train_stopped_during_its_imports_exits_143_with_one_line(tmp_path):
+    run = CliRun("train.py", [*TRAIN, "--bc-episodes", "0", "--output-dir", str(tmp_path / "runs")], tmp_path / "tmp")
+    run.wait_for(run.handler_installed, "the signal handler")
+    run.signal(signal.SIGTERM, group=False)
+    stopped = run.stopped()
+    check_stopped(stopped, signal.SIGTERM, "train.py: terminated (SIGTERM)")
+    assert not (tmp_path / "runs").exists()  # stopped before the run directory
+
+
+@needs_signals
+@pytest.mark.skipif(not HAS_GCC, reason="needs gcc (the MPC's compiled model)")
+@pytest.mark.slow  # the MPC's demonstrations in two spawned workers
+@pytest.mark.timeout(300)
+def test_ctrl_c_while_the_demonstration_workers_compile_stops_them_all(tmp_path):
+    args = [*TRAIN, "--bc-episodes", "4", "--expert", "mpc15", "--workers", "2", "--output-dir", str(tmp_path / "runs")]
+    run = CliRun("train.py", args, tmp_path / "tmp")
+    run.wait_for(lambda: len(run.workers()) >= 2 and run.compiling(), "the workers compiling")
+    run.signal(signal.SIGINT, group=True)
+    stopped = run.stopped()
+    check_stopped(stopped, signal.SIGINT, "train.py: interrupted")
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    assert not (run_dir / "checkpoints").exists()  # before PPO: nothing to resume
 
 
 def test_ppo_never_trains_on_an_evaluation_start_even_after_sb3_reseeds_its_env(tmp_path):

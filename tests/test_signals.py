@@ -1,0 +1,309 @@
+"""Stopping when told: SIGINT and SIGTERM at every moment of evaluate.py and train.py, the
+workers under the parent's SIGKILL, the MPC's compiler, a full output disk.
+
+The command-line tests go through tests/cli_signals.py: start the script in its own
+process group and TMPDIR, wait for a moment it detects (the signal handler installed, a C
+compiler running, a line printed), send the signal to the process or to its group, then
+check the exit status, the time to stop, the processes left (by PID, children of
+children included) and the temporary files left.
+"""
+
+from __future__ import annotations
+
+import errno
+import importlib.util
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+from cli_signals import GRID, HAS_PROC, ROOT, CliRun, check_stopped, evaluate_run
+
+from harness import files
+from harness.files import KEPT_PREFIX, STAGING_PREFIX, OutputDir, PublishError
+
+HAS_MPC = importlib.util.find_spec("casadi") is not None and shutil.which("gcc") is not None
+HAS_RAY = importlib.util.find_spec("ray") is not None
+needs_proc = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="needs /proc and POSIX signals")
+needs_mpc = pytest.mark.skipif(not HAS_MPC, reason="needs CasADi and gcc (the MPC's compiled model)")
+
+
+# --------------------------------------------------------------------------- evaluate.py
+@needs_proc
+@needs_mpc
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("workers", [1, 2])
+def test_nothing_outlives_a_killedevaluate_run(tmp_path, workers):
+    """SIGKILL of the parent alone: its workers (the parent-death signal) and compilers go within seconds."""
+    run, _ = evaluate_run(tmp_path, workers, seeds=6)
+    run.wait_for(lambda: len(run.workers()) >= workers - 1 and run.compiling(), "the workers compiling")
+    run.signal(signal.SIGKILL, group=False)
+    time.sleep(5.0)
+    stopped = run.stopped()
+    assert stopped.returncode == -signal.SIGKILL
+    assert stopped.alive == [], stopped.describe()
+    left = sorted(str(p.relative_to(run.tmp)) for p in run.tmp.rglob("*"))
+    assert left == [], stopped.describe()  # omr-eval-workers-*, omr_mpc_jit_*: removed
+
+
+@needs_mpc
+@pytest.mark.timeout(300)
+def test_a_missing_compiler_falls_back_to_the_virtual_machine(tmp_path):
+    """The one genuine fallback: no compiler at all (here: $CC names one that does not exist)."""
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "evaluate.py"), "--agents", "MPC15", "--episode-seconds", "2", "--out", str(out)],
+        cwd=ROOT,
+        env={**os.environ, "CC": str(tmp_path / "no-such-cc")},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "MPC model compilation failed, using CasADi's virtual machine: cannot run the C compiler" in done.stderr
+    assert json.loads((out / "results.json").read_text())["agents"]["MPC15"]["steps"] == 40
+
+
+@needs_mpc
+def test_a_compiler_killed_by_a_stop_signal_is_an_interrupt_not_a_fallback(monkeypatch):
+    import casadi as ca
+
+    from agents.jit import compile_function
+
+    x = ca.SX.sym("x")
+    # A "compiler" that a stop signal ends (SIGTERM: a background job of the shell ignores SIGINT).
+    monkeypatch.setenv("CC", "sh -c 'kill -TERM $$'")
+    with pytest.raises(KeyboardInterrupt, match="stopped by SIGTERM"):
+        compile_function(ca.Function("f", [x], [2 * x]))
+    monkeypatch.setenv("CC", "sh -c 'exit 1'")  # one that fails: the fallback's case
+    from agents.jit import NoCompiler
+
+    with pytest.raises(NoCompiler, match="exited with status 1"):
+        compile_function(ca.Function("f", [x], [2 * x]))
+
+
+# --------------------------------------------------------------------------- writing the files
+@needs_proc
+def test_a_stop_during_the_swap_of_the_files_waits_for_the_swap(tmp_path):
+    """SIGINT between two files of the swap: every file is in place, then the interrupt, which says so."""
+    script = """
+import os, signal, sys
+from harness import signals
+from harness.files import OutputDir
+
+signals.install()
+replace = os.replace
+
+def replace_then_interrupt(src, dst):
+    replace(src, dst)
+    if ".evaluate-run-" not in str(dst):  # a file of the swap, not of the staging
+        os.kill(os.getpid(), signal.SIGINT)
+
+os.replace = replace_then_interrupt
+try:
+    OutputDir.check(sys.argv[1]).publish({"a.txt": b"1", "b.txt": b"2", "c/d.txt": b"3"})
+except signals.Interrupted as stop:
+    print(stop.exit_status, stop.note)
+"""
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert done.stdout.strip() == f"130 the run's 3 files were written to {out} first", done.stderr
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == ["a.txt", "b.txt", "c/d.txt"]
+    assert not list(out.glob(f"{STAGING_PREFIX}*"))
+
+
+def test_a_full_disk_keeps_the_run_s_files_under_tmpdir(tmp_path, monkeypatch):
+    """The writer raising ENOSPC (a full disk without a mount): one line, and the files are kept."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+
+    def full(filename, text):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(filename))
+
+    monkeypatch.setattr(files, "write_text_atomic", full)
+    out = OutputDir.check(tmp_path / "out")
+    content = {"results.json": b"{}\n", "figures/a.png": b"png"}
+    with pytest.raises(PublishError) as error:
+        out.publish(content)
+    (kept,) = tmp.glob(f"{KEPT_PREFIX}*")
+    message = str(error.value)
+    assert "\n" not in message and message.startswith(f"cannot write the run's files to {str(out.path)!r} (")
+    assert message.endswith(f"results.json: No space left on device); the 2 files are kept in {kept}")
+    assert error.value.kept == kept
+    assert {n: (kept / n).read_bytes() for n in content} == content
+    assert list(out.path.iterdir()) == []  # no staging folder left
+
+
+def _tmpfs(path: Path, size: str):
+    """Mount a tmpfs of ``size`` at ``path`` (root only), or skip."""
+    if os.name != "posix" or os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a tmpfs needs root")
+    path.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+
+
+def _umount(path: Path) -> None:
+    subprocess.run(["umount", "-l", str(path)], capture_output=True, check=False)
+
+
+@pytest.mark.timeout(300)
+def test_a_full_output_disk_exits_1_with_one_line_and_keeps_the_results(tmp_path):
+    out = tmp_path / "small"
+    _tmpfs(out, "24k")  # the probe passes; the figures do not fit
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    try:
+        command = [sys.executable, str(ROOT / "evaluate.py"), "--agents", "NC,VC", "--episode-seconds", "5"]
+        done = subprocess.run(
+            [*command, "--out", str(out)],
+            cwd=ROOT,
+            env={**os.environ, "TMPDIR": str(tmp)},
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        left = sorted(p.name for p in out.iterdir())
+    finally:
+        _umount(out)
+    assert done.returncode == 1, done.stderr
+    (kept,) = tmp.glob(f"{KEPT_PREFIX}*")
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"evaluate.py: error: cannot write the run's files to {str(out)!r} (")
+    assert line.endswith(f"No space left on device); the 5 files are kept in {kept}")
+    assert json.loads((kept / "results.json").read_text())["agents"].keys() == {"NC", "VC"}
+    assert sorted(p.name for p in (kept / "figures").iterdir()) == ["NC.png", "VC.png", "comparison.png"]
+    assert left == []  # nothing half-written: no staging folder, no partial file
+
+
+# --------------------------------------------------------------------------- train.py
+def test_a_model_the_run_directory_refuses_is_kept_resumable(tmp_path, monkeypatch):
+    from harness.pipeline import keep_model, make_ppo, make_vec_env, prepare_resume
+    from harness.train_options import TrainOptions
+
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    options = TrainOptions(num_envs=2, n_steps=64, batch_size=64, total_timesteps=256, output_dir=str(tmp_path))
+    model = make_ppo(options, make_vec_env(options), tmp_path)
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "run" / "checkpoints" / "ppo_64_steps.zip"))
+    error = keep_model(model, options, tmp_path / "run", full)
+    (kept,) = tmp.glob("omr-train-kept-*/checkpoints/ppo_kept_0_steps.zip")
+    assert str(error) == (
+        f"cannot write into {tmp_path / 'run'} ({full.filename}: No space left on device); the model at step 0 "
+        f"is kept in {kept} (--resume {kept} continues it)"
+    )
+    plan = prepare_resume(kept)
+    assert plan.timesteps == 0 and plan.options.total_timesteps == 256 and plan.run_dir == kept.parent.parent
+
+
+@needs_proc
+def test_a_checkpoint_killed_mid_write_leaves_the_previous_one_loadable_and_resumable(tmp_path):
+    """SIGKILL while a checkpoint is being written: the earlier checkpoints are whole, the new one absent."""
+    script = """
+import sys
+from pathlib import Path
+from harness.pipeline import create_run_dir, make_ppo, make_vec_env, save_stage
+from harness.train_options import TrainOptions
+
+options = TrainOptions(num_envs=2, n_steps=64, batch_size=64, total_timesteps=4096, output_dir=sys.argv[1])
+run_dir = create_run_dir(options)
+model = make_ppo(options, make_vec_env(options), run_dir)
+model.num_timesteps = 1024
+save_stage(model, run_dir / "checkpoints" / "ppo_1024_steps.zip", options, "checkpoint")
+save_stage(model, run_dir / "ppo_omr.zip", options, "ppo")
+
+def half_then_hang(path, *args, **kwargs):
+    Path(path).write_bytes(b"PK half a zip")
+    print("writing", flush=True)
+    import time
+    time.sleep(600)
+
+model.save = half_then_hang
+model.num_timesteps = 2048
+save_stage(model, run_dir / "ppo_omr.zip", options, "ppo")  # the same name: replaced atomically or not at all
+"""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, str(tmp_path / "runs")], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "writing"
+        proc.kill()
+        proc.wait(timeout=30)
+    finally:
+        proc.kill()
+    from agents.policy import PolicyAgent, read_metadata
+    from harness.pipeline import prepare_resume
+
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    for name, steps in (("checkpoints/ppo_1024_steps.zip", 1024), ("ppo_omr.zip", 1024)):
+        assert read_metadata(run_dir / name)["timesteps"] == steps  # the earlier file, whole
+        PolicyAgent.load(run_dir / name)
+    assert prepare_resume(run_dir / "checkpoints" / "ppo_1024_steps.zip").timesteps == 1024
+
+
+@pytest.mark.slow  # a PPO run on a disk that fills up
+@pytest.mark.timeout(300)
+def test_train_on_a_full_disk_exits_1_and_keeps_the_model_resumable(tmp_path):
+    runs = tmp_path / "small"
+    _tmpfs(runs, "96k")  # args.json and the logs fit; a checkpoint does not
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    args = ["--total-timesteps", "1024", "--num-envs", "4", "--n-steps", "64", "--batch-size", "64"]
+    args += ["--eval-freq", "100000", "--checkpoint-freq", "256", "--bc-episodes", "0", "--expert", "feasible"]
+    args += ["--no-progress", "--output-dir", str(runs)]
+    try:
+        command = [sys.executable, str(ROOT / "train.py"), *args]
+        done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    finally:
+        _umount(runs)
+    assert done.returncode == 1, done.stdout + done.stderr
+    (kept,) = tmp.glob("omr-train-kept-*/checkpoints/ppo_kept_*_steps.zip")
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"train.py: error: cannot write into {runs}/"), done.stderr
+    assert "No space left on device" in last
+    assert last.endswith(f"is kept in {kept} (--resume {kept} continues it)")
+    assert "Traceback" not in done.stderr
+    from agents.policy import PolicyAgent
+    from harness.pipeline import prepare_resume
+
+    PolicyAgent.load(kept)
+    plan = prepare_resume(kept)  # what --resume checks before continuing
+    assert plan.run_dir == kept.parent.parent and plan.options.total_timesteps == 1024
+
+
+# --------------------------------------------------------------------------- Ray
+@needs_proc
+@needs_mpc
+@pytest.mark.slow  # a local Ray instance
+@pytest.mark.timeout(300)
+@pytest.mark.skipif(not HAS_RAY, reason="ray is not installed (the [cluster] extra)")
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+def test_a_local_ray_instance_ends_withevaluate_run(tmp_path, signum):
+    """SIGTERM (which ray.init takes over) exits 143; after SIGKILL nothing of the instance is left running."""
+    out = tmp_path / "out"
+    args = [*GRID, "--seeds", "6", "--workers", "2", "--ray-address", "local", "--out", str(out)]
+    run = CliRun("evaluate.py", args, tmp_path / "tmp", {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"})
+    run.wait_for(run.compiling, "a C compiler in a Ray task", timeout=240)
+    run.signal(signum, group=False)
+    if signum == signal.SIGKILL:
+        time.sleep(5.0)
+    stopped = run.stopped()
+    if signum == signal.SIGTERM:
+        check_stopped(stopped, signum, "evaluate.py: terminated (SIGTERM); nothing written", within=5.0)
+    else:
+        assert stopped.alive == [], stopped.describe()
+        assert stopped.tmp_left == ["ray"], stopped.describe()  # Ray's session logs only
+    assert not out.exists()
