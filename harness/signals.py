@@ -208,12 +208,15 @@ def run_cli(prog: str, main: Callable[[], int]) -> NoReturn:
         main: the command line; returns the exit status.
     """
     install()
+    status: int | str | None
     try:
         status = main()
     except KeyboardInterrupt as exc:
         stop = interruption(exc)
         print(f"{prog}: {stop.reason}", file=sys.stderr)
         status = stop.exit_status
+    except SystemExit as exc:  # argparse's --help and its errors
+        status = exc.code
     # Ignored from here on: the interpreter's shutdown puts the default action back on
     # signals that have a Python handler, and a second Ctrl-C would then kill the process.
     for signum in STOP_SIGNALS:

@@ -34,6 +34,64 @@ needs_proc = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="n
 needs_mpc = pytest.mark.skipif(not HAS_MPC, reason="needs CasADi and gcc (the MPC's compiled model)")
 
 
+# --------------------------------------------------------------------------- the handling itself
+def _python(script: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", script, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
+
+
+@needs_proc
+def test_a_stop_that_hangs_is_ended_by_the_watchdog_with_the_signal_s_status():
+    script = """
+import os, signal, time
+from harness import signals
+
+signals.GRACE_SECONDS = 1.0
+
+def main():
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(30)
+    except KeyboardInterrupt:
+        time.sleep(30)  # a clean-up that never ends
+    return 0
+
+signals.run_cli("prog", main)
+"""
+    t0 = time.monotonic()
+    done = _python(script)
+    assert done.returncode == 143 and time.monotonic() - t0 < 10, done.stderr
+    assert done.stderr.strip() == "still running 1 s after SIGTERM: exiting now"
+
+
+@needs_proc
+def test_a_worker_whose_watched_parent_ends_is_sent_sigterm():
+    """The watching thread (where the parent-death signal does not apply: here a parent that is not ours)."""
+    parent = subprocess.Popen(["sleep", "60"])
+    script = """
+import sys, time
+from harness import signals
+
+signals.worker_init(int(sys.argv[1]))
+print("ready", flush=True)
+time.sleep(60)
+"""
+    child = subprocess.Popen(
+        [sys.executable, "-c", script, str(parent.pid)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+        parent.kill()
+        parent.wait()
+        t0 = time.monotonic()
+        assert child.wait(timeout=30) == 128 + signal.SIGTERM  # WorkerExit's status
+        assert time.monotonic() - t0 < 5
+    finally:
+        child.kill()
+        parent.kill()
+
+
 # --------------------------------------------------------------------------- evaluate.py
 @needs_proc
 @needs_mpc
@@ -112,9 +170,7 @@ except signals.Interrupted as stop:
     print(stop.exit_status, stop.note)
 """
     out = tmp_path / "out"
-    done = subprocess.run(
-        [sys.executable, "-c", script, str(out)], cwd=ROOT, capture_output=True, text=True, timeout=60
-    )
+    done = _python(script, str(out))
     assert done.stdout.strip() == f"130 the run's 3 files were written to {out} first", done.stderr
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == ["a.txt", "b.txt", "c/d.txt"]
     assert not list(out.glob(f"{STAGING_PREFIX}*"))
