@@ -213,6 +213,8 @@ def _cancel(ray: Any, refs: Sequence[Any]) -> None:
     killed and its folder removed); whatever has not ended :data:`CANCEL_SECONDS` later is
     force-cancelled (its worker is killed).
     """
+    if not refs:
+        return
     for ref in refs:
         _cancel_one(ray, ref, force=False)
     try:

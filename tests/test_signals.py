@@ -346,19 +346,24 @@ def test_train_on_a_full_disk_exits_1_and_keeps_the_model_resumable(tmp_path):
 @pytest.mark.slow  # a local Ray instance
 @pytest.mark.timeout(300)
 @pytest.mark.skipif(not HAS_RAY, reason="ray is not installed (the [cluster] extra)")
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
-def test_a_local_ray_instance_ends_withevaluate_run(tmp_path, signum):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_a_local_ray_instance_ends_with_evaluate(tmp_path, signum):
     """SIGTERM (which ray.init takes over) exits 143; after SIGKILL nothing of the instance is left running."""
     out = tmp_path / "out"
     args = [*GRID, "--seeds", "6", "--workers", "2", "--ray-address", "local", "--out", str(out)]
-    run = CliRun("evaluate.py", args, tmp_path / "tmp", {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"})
-    run.wait_for(run.compiling, "a C compiler in a Ray task", timeout=240)
-    run.signal(signum, group=False)
-    if signum == signal.SIGKILL:
-        time.sleep(5.0)
-    stopped = run.stopped()
+    # A short TMPDIR: Ray's sockets live below it, and a socket's path has at most 107 bytes.
+    tmp = Path(tempfile.mkdtemp(prefix="omr-ray-test-"))
+    try:
+        run = CliRun("evaluate.py", args, tmp / "tmp", {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"})
+        run.wait_for(run.compiling, "a C compiler in a Ray task", timeout=240)
+        run.signal(signum, group=False)
+        if signum == signal.SIGKILL:
+            time.sleep(5.0)
+        stopped = run.stopped()
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
     if signum == signal.SIGTERM:
-        check_stopped(stopped, signum, "evaluate.py: terminated (SIGTERM); nothing written", within=5.0)
+        check_stopped(stopped, signum, "evaluate.py: terminated (SIGTERM); nothing written")
     else:
         assert stopped.alive == [], stopped.describe()
         assert stopped.tmp_left == ["ray"], stopped.describe()  # Ray's session logs only
