@@ -97,7 +97,7 @@ time.sleep(60)
 @needs_mpc
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("workers", [1, 2])
-def test_nothing_outlives_a_killedevaluate_run(tmp_path, workers):
+def test_nothing_outlives_a_killed_evaluate(tmp_path, workers):
     """SIGKILL of the parent alone: its workers (the parent-death signal) and compilers go within seconds."""
     run, _ = evaluate_run(tmp_path, workers, seeds=6)
     run.wait_for(lambda: len(run.workers()) >= workers - 1 and run.compiling(), "the workers compiling")

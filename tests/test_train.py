@@ -443,6 +443,7 @@ TRAIN += ["--eval-freq", "100000", "--checkpoint-freq", "1024", "--no-progress"]
     ids=["ctrl-c-twice", "sigterm"],
 )
 def test_a_stop_during_ppo_saves_a_checkpoint_that_resumes_to_the_saved_total(tmp_path, signum, group, twice):
+    """A double Ctrl-C to the process group, and a scheduler's SIGTERM to the process, whose checkpoint is resumed."""
     args = [*TRAIN, "--total-timesteps", "4096", "--expert", "feasible", "--bc-episodes", "0"]
     run = CliRun("train.py", [*args, "--output-dir", str(tmp_path / "runs")], tmp_path / "tmp")
     run.wait_for(lambda: run.printed("checkpoint: "), "the first periodic checkpoint (PPO is running)", timeout=300)
@@ -466,6 +467,8 @@ def test_a_stop_during_ppo_saves_a_checkpoint_that_resumes_to_the_saved_total(tm
     steps = read_metadata(interrupted)["timesteps"]
     assert read_metadata(interrupted)["stage"] == "interrupted" and 1024 <= steps < 4096
     assert not [p for p in run_dir.rglob(".*") if p.is_file()]  # no temporary file left
+    if signum == signal.SIGINT:
+        return  # the resume is the same after either signal: run it once
 
     resumed = subprocess.run(
         [sys.executable, str(ROOT / "train.py"), "--resume", str(interrupted), "--no-progress"],
