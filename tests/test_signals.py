@@ -299,7 +299,8 @@ save_stage(model, run_dir / "ppo_omr.zip", options, "ppo")  # the same name: rep
         proc.wait(timeout=30)
     finally:
         proc.kill()
-    from agents.policy import PolicyAgent, read_metadata
+    from agents.model_files import read_metadata
+    from agents.policy import PolicyAgent
     from harness.pipeline import prepare_resume
 
     (run_dir,) = (tmp_path / "runs").iterdir()
