@@ -59,7 +59,7 @@ import numpy as np
 
 from agents.jit import NoCompiler, compile_function
 from omr_gym.backend import MATH, casadi_ops
-from omr_gym.cost import speed_cost, tracking_cost
+from omr_gym.cost import stage_cost
 from omr_gym.dynamics import Drive, State, advance, evaluate_law
 from omr_gym.guard import guard_speed
 from omr_gym.validation import is_number, non_negative_float, non_negative_int, positive_float, positive_int
@@ -422,6 +422,7 @@ def reference_nlp(problem_or_env, horizon: int | None = None, sym=ca.MX, termina
         settings = MPCSettings(horizon=horizon or 15, terminal_weight=terminal_weight)
         problem = _problem_for_env(problem_or_env, settings, problem_or_env.unwrapped.path)
     cfg, N = problem.config, problem.horizon
+    weights = replace(cfg, Q=problem.Q, R=problem.R)  # the env's stage cost with the MPC's weights
     xp = casadi_ops()
     u, p = sym.sym("u", N), sym.sym("p", 4)
     state = State(p[0], p[1], p[2], p[3])
@@ -432,7 +433,8 @@ def reference_nlp(problem_or_env, horizon: int | None = None, sym=ca.MX, termina
         wheels += list(moved.commanded)
         state = State(moved.x, moved.y, moved.theta, moved.s)
         ev = evaluate_law(state, problem.path, cfg, xp)
-        cost += tracking_cost(problem.Q, ev.x_e, ev.y_e, ev.theta_e) + speed_cost(problem.R, u[k], problem.u_ref)
+        stage = stage_cost(weights, ev, u[k], xp)
+        cost += stage.tracking + stage.speed
     cost += sum(t**2 for t in terminal_residuals(ev.x_e, ev.y_e, ev.theta_e, problem))
     return {
         "x": u,

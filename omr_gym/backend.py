@@ -9,6 +9,7 @@ prediction model).  That is what keeps the prediction and the simulation from dr
 from __future__ import annotations
 
 import math
+import operator
 from types import SimpleNamespace
 from typing import Any
 
@@ -39,9 +40,24 @@ NUMPY = SimpleNamespace(
     where=np.where,
     maximum=np.maximum,
     minimum=np.minimum,
-    stack=lambda values: np.stack(np.broadcast_arrays(*values), axis=-1),
+    max3=lambda a, b, c: np.maximum(np.maximum(a, b), c),
+    logical_not=np.logical_not,
+    stack=lambda values: _stack_columns(values),
     hypot=np.hypot,
 )
+
+
+def _stack_columns(values: Any) -> np.ndarray:
+    """``np.stack(np.broadcast_arrays(*values), axis=-1)``: a new float64 array, values as its last axis.
+
+    Written as a loop of column assignments, which is several times quicker for the batched
+    env's few (N,) arrays and scalars than stacking broadcast views.
+    """
+    shape = np.broadcast_shapes(*(np.shape(v) for v in values))
+    out = np.empty((*shape, len(values)))
+    for j, v in enumerate(values):
+        out[..., j] = v
+    return out
 
 
 def _maximum(a: Value, b: Value) -> Value:
@@ -80,6 +96,8 @@ MATH = SimpleNamespace(
     where=lambda cond, a, b: a if cond else b,
     maximum=_maximum,
     minimum=_minimum,
+    max3=max,  # one C call: the same as _maximum(_maximum(a, b), c), NaNs and signed zeros included
+    logical_not=operator.not_,
     stack=_stack,
     hypot=math.hypot,
 )
@@ -106,6 +124,8 @@ def casadi_ops() -> SimpleNamespace:
             where=ca.if_else,
             maximum=ca.fmax,
             minimum=ca.fmin,
+            max3=lambda a, b, c: ca.fmax(ca.fmax(a, b), c),
+            logical_not=ca.logic_not,
             stack=lambda values: ca.vertcat(*values),
             hypot=lambda a, b: ca.sqrt(a * a + b * b),
         )

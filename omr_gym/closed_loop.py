@@ -143,6 +143,6 @@ def episode_end(config: EnvConfig, path: Path, ev: LawEvaluation, s: Value, xp: 
     its state is NaN); ``path_end``: s reached the end of an open path.
     """
     near = xp.sqrt(ev.x_e * ev.x_e + ev.y_e * ev.y_e) <= config.max_distance
-    off_path = xp.where(near, False, True)
+    off_path = xp.logical_not(near)
     at_end = (s >= path.length) & (not path.closed)
     return new_named(EpisodeEnd, (off_path, at_end))

@@ -23,7 +23,6 @@ __all__ = [
     "LawOutput",
     "control_law",
     "max_feasible_speed",
-    "peak_wheel_speed",
     "pose_from_errors",
     "tracking_errors",
 ]
@@ -82,8 +81,10 @@ class LawOutput(NamedTuple):
 
     k_s: virtual vehicle speed factor (s_dot = k_s u_R); u, v: body-frame velocity per unit
     u_R (Eq. 3); omega: rotational speed per unit u_R (rad/m); q1..q3: wheel speeds per
-    unit u_R (Eq. 4); peak: max_i |q_i|, the largest of them (dimensionless), which fixes
-    the peak commanded wheel speed (:func:`peak_wheel_speed`) and the largest feasible u_R.
+    unit u_R (Eq. 4); peak: max_i |q_i|, the largest of them (dimensionless): the peak
+    commanded wheel speed of a step is ``peak * u_R`` (for u_R >= 0, max_i |q_i u_R| and
+    (max_i |q_i|) u_R are the same float: rounding is monotone), and the largest feasible u_R
+    is q_max / peak (:func:`max_feasible_speed`).
     """
 
     k_s: Value
@@ -113,18 +114,8 @@ def control_law(
     heading = frame.phi - sigma - theta  # phi - theta, with phi = phi_d - sigma (Eq. 9)
     u, v = xp.cos(heading), xp.sin(heading)
     q1, q2, q3 = wheel_speeds(u, v, omega, robot)
-    peak = xp.maximum(xp.maximum(xp.abs(q1), xp.abs(q2)), xp.abs(q3))
+    peak = xp.max3(xp.abs(q1), xp.abs(q2), xp.abs(q3))
     return new_named(LawOutput, (k_s, u, v, omega, q1, q2, q3, peak))
-
-
-def peak_wheel_speed(law: LawOutput, u_R: Value) -> Value:
-    """max_i |q_i| of the wheel speeds q = u_R g commanded with forward velocity u_R >= 0, in m/s.
-
-    The one definition of "the peak commanded wheel speed": it is what exceeds q_max when a
-    wheel saturates.  (For u_R >= 0, max_i |g_i u_R| and (max_i |g_i|) u_R are the same float:
-    rounding is monotone.)
-    """
-    return law.peak * u_R
 
 
 def max_feasible_speed(law: LawOutput, q_max: Value, xp: Namespace = NUMPY) -> Value:

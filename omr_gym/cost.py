@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
+
 from omr_gym.backend import NUMPY, Namespace, Value, new_named
 from omr_gym.config import EnvConfig
-from omr_gym.control_law import LawOutput, peak_wheel_speed
+from omr_gym.control_law import LawOutput
 from omr_gym.dynamics import LawEvaluation
 
-__all__ = ["SATURATION_TOLERANCE", "StageCost", "over_limit", "speed_cost", "stage_cost", "tracking_cost"]
+__all__ = ["SATURATION_TOLERANCE", "StageCost", "over_limit", "stage_cost"]
 
 #: Relative round-off allowed before a commanded wheel speed counts as over q_max
 #: (``info["saturated"]``): |q_i| > q_max (1 + 1e-9).  The saturation strategy itself acts
@@ -40,36 +42,31 @@ class StageCost(NamedTuple):
 
 
 def over_limit(law: LawOutput, u_R: Value, q_limit: Value) -> Value:
-    """Whether the wheel speeds commanded with u_R exceed ``q_limit`` (m/s) beyond :data:`SATURATION_TOLERANCE`.
+    """Whether the wheel speeds commanded with u_R >= 0 exceed ``q_limit`` (m/s) beyond :data:`SATURATION_TOLERANCE`.
 
-    ``info["saturated"]`` against the nominal q_max; ``info["truth"]["saturated"]`` against
-    the true limit of a perturbed robot.
+    The peak commanded wheel speed is ``law.peak * u_R`` (:class:`~omr_gym.control_law.LawOutput`).
+    ``info["saturated"]`` is this against the nominal q_max; ``info["truth"]["saturated"]``
+    against the true limit of a perturbed robot.
     """
-    return peak_wheel_speed(law, u_R) > q_limit * (1.0 + SATURATION_TOLERANCE)
-
-
-def tracking_cost(Q: tuple[float, float, float], x_e: Value, y_e: Value, theta_e: Value) -> Value:
-    """x^T Q x for the path-frame error x = (x_e, y_e, theta_e) (m, m, rad) and the diagonal ``Q``."""
-    return Q[0] * x_e**2 + Q[1] * y_e**2 + Q[2] * theta_e**2
-
-
-def speed_cost(R: float, u_R: Value, u_ref: float) -> Value:
-    """R (u_R - u_ref)^2 for forward velocities in m/s."""
-    return R * (u_R - u_ref) ** 2
+    return law.peak * u_R > q_limit * (1.0 + SATURATION_TOLERANCE)
 
 
 def stage_cost(config: EnvConfig, ev: LawEvaluation, u_R: Value, xp: Namespace = NUMPY) -> StageCost:
     """The stage cost of a step with forward velocity u_R (m/s) (see :class:`StageCost`).
 
     ``ev`` is the law evaluated at the sampling instant (on a perturbed robot: the law the
-    robot computes, with the true errors); ``xp`` the backend namespace.
+    robot computes, with the true errors); ``xp`` the backend namespace.  The weights are
+    ``config.Q``, ``config.R`` (about ``config.u_ref``) and ``config.wheel_penalty``; the MPC's
+    prediction prices its steps with the same function (its weights in a copy of the config).
     """
-    law, q_max = ev.law, config.robot.q_max
-    tracking = tracking_cost(config.Q, ev.x_e, ev.y_e, ev.theta_e)
-    speed = speed_cost(config.R, u_R, config.u_ref)
+    law, q_max, Q = ev.law, config.robot.q_max, config.Q
+    tracking = Q[0] * ev.x_e**2 + Q[1] * ev.y_e**2 + Q[2] * ev.theta_e**2
+    speed = config.R * (u_R - config.u_ref) ** 2
     saturated = over_limit(law, u_R, q_max)
     if xp.name == "math" and not (config.wheel_penalty and saturated):
         return new_named(StageCost, (tracking, speed, 0.0, saturated))
+    if xp.name == "numpy" and not config.wheel_penalty:
+        return StageCost(tracking, speed, np.zeros(np.shape(tracking)), saturated)
     e1, e2, e3 = (xp.maximum(xp.abs(q * u_R) - q_max, 0.0) for q in (law.q1, law.q2, law.q3))
     wheel = config.wheel_penalty * (e1 * e1 + e2 * e2 + e3 * e3)
     return StageCost(tracking, speed, wheel, saturated)

@@ -32,7 +32,7 @@ import numpy as np
 
 from omr_gym.backend import NUMPY, Namespace, Triple, Value, new_named
 from omr_gym.choices import Choice
-from omr_gym.control_law import LawOutput, control_law, peak_wheel_speed, tracking_errors
+from omr_gym.control_law import LawOutput, control_law, tracking_errors
 from omr_gym.paths import Path, PathFrame
 from omr_gym.robot import RobotParams, body_from_wheels, body_to_world
 
@@ -239,10 +239,11 @@ def drive_wheels(
         drive = ideal_drive(robot)
     commanded = (law.q1 * u_R, law.q2 * u_R, law.q3 * u_R)
     ratio = drive.limit_ratio
-    if saturation is None:
+    within = law.peak * u_R <= ratio * robot.q_max  # the peak commanded wheel speed within the limit
+    if saturation is None or (xp.name == "math" and within):  # every strategy leaves such speeds as they are
         applied = commanded
     else:
-        applied = _at_limit(commanded, peak_wheel_speed(law, u_R) <= ratio * robot.q_max, ratio, saturation, xp)
+        applied = _at_limit(commanded, within, ratio, saturation, xp)
     if drive.lag is None:
         motor = mean = applied
     else:
@@ -254,15 +255,17 @@ def drive_wheels(
 
 def _at_limit(q: Triple, within: Value, ratio: Value, saturation: SaturationFn, xp: Namespace) -> Triple:
     """The strategy at the limit ``ratio`` q_max: r sat(q / r); ``within`` (peak <= the limit) passes q."""
-    if xp.name == "math":
-        if within:
-            return q
+    if xp.name == "math":  # (a float within the limit never gets here)
         stacked = np.array(q, dtype=float)
         out = saturation(stacked) if ratio == 1.0 else saturation(stacked / ratio) * ratio
         return out[0], out[1], out[2]
-    stacked = np.stack(np.broadcast_arrays(*q), axis=-1)
-    r = np.asarray(ratio, dtype=float)[..., None]
-    out = np.where(np.asarray(within)[..., None], stacked, saturation(stacked / r) * r)
+    stacked = xp.stack(q)
+    if isinstance(ratio, float) and ratio == 1.0:  # the full limit (the paper's robot)
+        saturated = saturation(stacked)
+    else:
+        r = np.asarray(ratio, dtype=float)[..., None]
+        saturated = saturation(stacked / r) * r
+    out = np.where(np.asarray(within)[..., None], stacked, saturated)
     return out[..., 0], out[..., 1], out[..., 2]
 
 

@@ -8,12 +8,12 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from omr_gym.backend import MATH
+from omr_gym.backend import MATH, new_named
 from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import max_feasible_speed, tracking_errors
 from omr_gym.cost import StageCost, over_limit, stage_cost
-from omr_gym.dynamics import Advance, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
+from omr_gym.dynamics import Advance, Drive, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
 from omr_gym.info import TRUTH_KEY, state_info, step_info
 from omr_gym.observation import action_space, observation_space, observe, speed_from_action
 from omr_gym.paths import Path
@@ -175,7 +175,7 @@ class OMRPathFollowEnv(gym.Env):
             self._plant.reset(0, self.np_random)
             self._drive = self._plant.drive((0.0, 0.0, 0.0), 0)
         self._sense(state)
-        info = self._info(_at_rest())  # nothing has moved yet
+        info = self._info(None, None)  # nothing has moved yet
         info["path"] = self.path
         if self.render_mode == "human":
             self.render()
@@ -185,49 +185,56 @@ class OMRPathFollowEnv(gym.Env):
         """Apply u_R = ``action`` (m/s) for one sampling period; returns Gymnasium's 5-tuple.
 
         One path through named stages, for the paper's robot and every perturbation alike:
-        the action (:meth:`_check_action`), the actuation delay (:meth:`_actuate`), the stage
-        cost on what really happens, the plant's motion (:func:`omr_gym.dynamics.advance`
-        with the episode's :class:`~omr_gym.dynamics.Drive`), the sensing and the law at the
-        new state (:meth:`_sense`), the episode's end, the info (:meth:`_info`) and the
-        observation (:meth:`_observe`).
+        the action (:meth:`_check_action`), the actuation delay, the stage cost on what really
+        happens, the plant's motion (:func:`omr_gym.dynamics.advance` with the episode's
+        :class:`~omr_gym.dynamics.Drive`), the sensing and the law at the new state
+        (:meth:`_sense`), the episode's end, the info (:meth:`_info`) and the observation
+        (:meth:`_observe`).  On the paper's robot every perturbation stage is the identity.
         """
-        ev, true_ev = self._ev, self._true_ev
-        if ev is None or true_ev is None or self._state is None:
+        ev, true_ev, state = self._ev, self._true_ev, self._state
+        if ev is None or true_ev is None or state is None:
             raise RuntimeError("call reset() before step()")
-        cfg = self.config
+        cfg, plant = self.config, self._plant
         u_R = self._check_action(action)
-        u_act = self._actuate(u_R)
+        u_act = u_R if plant is None or not plant.settings.delay_steps else float(plant.send(np.array((u_R,)))[0])
         cost = stage_cost(cfg, true_ev, u_act, MATH)
-        moved = self._move(u_act, ev)
-        truth = self._truth_of_step(ev, u_act, moved, cost)
-        state = self._sense(State(float(moved.x), float(moved.y), float(moved.theta), float(moved.s)))
-        assert self._true_ev is not None
-        end = episode_end(cfg, self.path, self._true_ev, state.s, MATH)
-        info = self._info(truth, u_act, ev, self._believed(ev, u_act, moved), cost)
+        drive = self._drive
+        moved = advance(state, u_act, ev.law, cfg, self._saturation, drive, MATH)
+        if plant is None:  # the paper's robot moves as its controller believes
+            believed, truth = moved, None
+        else:
+            believed, truth = self._plant_step(ev, u_act, moved, drive)
+        new = self._sense(new_named(State, (float(moved.x), float(moved.y), float(moved.theta), float(moved.s))))
+        off_path, path_end = episode_end(cfg, self.path, self._true_ev, new.s, MATH)
+        info = self._info(truth, (u_act, ev, believed, cost))
         info["action"] = u_R  # the u_R chosen (under a delay it acts later)
-        info["off_path"] = off_path = end[0]
-        info["path_end"] = path_end = end[1]
+        info["off_path"] = off_path
+        info["path_end"] = path_end
         if self.render_mode == "human":
             self.render()
         return self._observe(), -cost.total, bool(off_path or path_end), False, info
 
     # ------------------------------------------------------------------ stages
-    def _actuate(self, u_R: float) -> float:
-        """The u_R that acts now: ``u_R`` itself, or the one chosen d steps ago under a delay."""
-        plant = self._plant
-        if plant is None or not plant.settings.delay_steps:
-            return u_R
-        return float(plant.send(np.array((u_R,)))[0])
+    def _plant_step(
+        self, ev: LawEvaluation, u_act: float, moved: Advance, drive: Drive
+    ) -> tuple[Advance, dict[str, Any]]:
+        """A perturbed robot's step: its motors' new state, its nominal model's view, the truth's fields.
 
-    def _move(self, u_act: float, ev: LawEvaluation) -> Advance:
-        """The plant's motion over the step (its drive: the paper's robot's, or the episode's perturbed one)."""
-        assert self._state is not None
-        drive = self._drive
-        moved = advance(self._state, u_act, ev.law, self.config, self._saturation, drive, MATH)
+        Returns the step as the controller's nominal model sees it (the strategy at the
+        nominal limit and nominal P(0)) and the truth's per-step fields.
+        """
         if drive.lag is not None:  # the motors' state at the end of the step
             m1, m2, m3 = moved.motor
             self._drive = drive._replace(motor=(float(m1), float(m2), float(m3)))
-        return moved
+        _, applied, _, _, body = drive_wheels(ev.law, u_act, self.config.robot, self._saturation, None, MATH)
+        truth = {
+            "wheel_speeds_applied": np.array(moved.applied, dtype=float),
+            "wheel_speeds_motor": np.array(moved.motor, dtype=float),
+            "wheel_speeds_effective": np.array(moved.effective, dtype=float),
+            "body_velocity": np.array(moved.body, dtype=float),
+            "saturated": bool(over_limit(ev.law, u_act, drive.limit_ratio * self.config.robot.q_max)),
+        }
+        return moved._replace(applied=applied, body=body), truth
 
     def _sense(self, state: State) -> State:
         """Take the true state: measure the pose, evaluate the law there and the true errors."""
@@ -246,69 +253,50 @@ class OMRPathFollowEnv(gym.Env):
         self._u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max, MATH)
         return state
 
-    def _believed(self, ev: LawEvaluation, u_act: float, moved: Advance) -> Advance:
-        """The step as the controller's nominal model sees it: the paper's robot moves as it believes."""
-        if self._plant is None:
-            return moved
-        _, applied, _, _, body = drive_wheels(ev.law, u_act, self.config.robot, self._saturation, None, MATH)
-        return moved._replace(applied=applied, body=body)
-
-    def _truth_of_step(self, ev: LawEvaluation, u_act: float, moved: Advance, cost: StageCost) -> dict[str, Any]:
-        """The truth's per-step fields; the paper's robot's come from the info (:meth:`_info`)."""
-        if self._plant is None:
-            return {"saturated": cost.saturated}
-        return {
-            "wheel_speeds_applied": np.array(moved.applied, dtype=float),
-            "wheel_speeds_motor": np.array(moved.motor, dtype=float),
-            "wheel_speeds_effective": np.array(moved.effective, dtype=float),
-            "body_velocity": np.array(moved.body, dtype=float),
-            "saturated": bool(over_limit(ev.law, u_act, self._drive.limit_ratio * self.config.robot.q_max)),
-        }
-
     def _info(
-        self,
-        truth: dict[str, Any],
-        u_act: float | None = None,
-        ev: LawEvaluation | None = None,
-        believed: Advance | None = None,
-        cost: StageCost | None = None,
+        self, truth: dict[str, Any] | None, step: tuple[float, LawEvaluation, Advance, StageCost] | None
     ) -> dict[str, Any]:
         """The info at the measured state (the state keys), the step's keys and ``info["truth"]``.
 
-        Without a step (``cost`` None) only the state keys and the truth at rest.
+        ``truth``: a perturbed robot's per-step truth fields (None on the paper's robot, whose
+        measured keys are the true ones); ``step``: (u_R acting, the law at the sampling
+        instant, the believed step, its cost), None at reset.
         """
-        measured, state, tev, drive = self._measured, self._state, self._true_ev, self._drive
-        assert measured is not None and state is not None and tev is not None and self._ev is not None
+        measured, drive = self._measured, self._drive
+        assert measured is not None and self._ev is not None
         info = state_info(measured.x, measured.y, measured.theta, measured.s, self._ev, self._u_feasible, MATH)
         info[TRUTH_KEY] = None  # its place in the key order
-        if cost is not None:
-            assert ev is not None and believed is not None and u_act is not None
-            step_info(u_act, ev, believed, cost, MATH, into=info)
-        if self._plant is None:  # the paper's robot: the measured keys are the true ones (shared, not copied)
-            pose, errors, traction = info["pose"], info["tracking_errors"], _FULL_TRACTION.copy()
-            if cost is not None:
-                applied = info["wheel_speeds_applied"]
-                truth.update(
-                    wheel_speeds_applied=applied,
-                    wheel_speeds_motor=applied,
-                    wheel_speeds_effective=applied,
-                    body_velocity=info["body_velocity"],
-                )
-        else:
-            pose = np.array((state.x, state.y, state.theta))
-            errors = np.array((tev.x_e, tev.y_e, tev.theta_e))
-            traction = np.array(drive.traction)
+        if step is not None:
+            step_info(*step, MATH, into=info)
+        if truth is None and self._plant is None:  # the measured keys are the true ones: shared, not copied
+            if step is None:
+                applied = motor = effective = np.zeros(3)
+                body, saturated = np.zeros(3), False
+            else:
+                applied = motor = effective = info["wheel_speeds_applied"]
+                body, saturated = info["body_velocity"], info["saturated"]
+            info[TRUTH_KEY] = {
+                "pose": info["pose"],
+                "tracking_errors": info["tracking_errors"],
+                "q_max": self.config.robot.q_max,
+                "wheel_distance": drive.wheel_distance,
+                "traction": _FULL_TRACTION.copy(),
+                "wheel_speeds_applied": applied,
+                "wheel_speeds_motor": motor,
+                "wheel_speeds_effective": effective,
+                "body_velocity": body,
+                "saturated": saturated,
+            }
+            return info
+        state, tev = self._state, self._true_ev
+        assert state is not None and tev is not None
         info[TRUTH_KEY] = {
-            "pose": pose,
-            "tracking_errors": errors,
+            "pose": np.array((state.x, state.y, state.theta)),
+            "tracking_errors": np.array((tev.x_e, tev.y_e, tev.theta_e)),
             "q_max": drive.limit_ratio * self.config.robot.q_max,
             "wheel_distance": drive.wheel_distance,
-            "traction": traction,
-            "wheel_speeds_applied": truth["wheel_speeds_applied"],
-            "wheel_speeds_motor": truth["wheel_speeds_motor"],
-            "wheel_speeds_effective": truth["wheel_speeds_effective"],
-            "body_velocity": truth["body_velocity"],
-            "saturated": truth["saturated"],
+            "traction": np.array(drive.traction),
+            **(_at_rest() if truth is None else truth),
         }
         return info
 
@@ -375,7 +363,7 @@ class OMRPathFollowEnv(gym.Env):
             self._renderer = None
 
 
-#: The nominal traction factors (copied into each info: infos share no mutable object).
+#: The nominal traction factors (copied into each info: Gymnasium's checker wants infos that share no object).
 _FULL_TRACTION = np.ones(3)
 #: The single env's index in its PlantState.
 _FIRST = np.zeros(1, dtype=np.int64)

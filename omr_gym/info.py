@@ -77,6 +77,8 @@ TRUTH_FIELDS: tuple[tuple[str, tuple[int, ...], str, str], ...] = (
     ("body_velocity", (3,), "m/s, m/s, rad/s", "the true body velocity over the step"),
     ("saturated", (), "", "a commanded |q_i| exceeded the TRUE limit (relative tolerance 1e-9)"),
 )
+_FLOAT64 = np.dtype(float)
+
 #: The field names of ``info["truth"]``, in order.
 TRUTH_NAMES: tuple[str, ...] = tuple(name for name, _, _, _ in TRUTH_FIELDS)
 
@@ -116,6 +118,9 @@ def state_info(
     x: Value, y: Value, theta: Value, s: Value, ev: LawEvaluation, u_feasible: Value, xp: Namespace = NUMPY
 ) -> dict[str, Any]:
     """The ``"state"`` keys at pose (x, y, theta) and arc length s (pass copies of arrays)."""
+    if xp.name == "math":  # floats: both vectors are views of one new array (one allocation, not two)
+        values = np.array((x, y, theta, ev.x_e, ev.y_e, ev.theta_e), _FLOAT64)
+        return {"s": s, "pose": values[:3], "tracking_errors": values[3:], "max_feasible_speed": u_feasible}
     return {
         "s": s,
         "pose": xp.stack((x, y, theta)),
@@ -144,9 +149,15 @@ def step_info(
     _, _, _, _, commanded, applied, _, _, body = step  # unpacked: cheaper than named look-ups per step
     u, v, _ = body
     keys: dict[str, Any] = {} if into is None else into
-    keys["wheel_speeds_commanded"] = xp.stack(commanded)
-    keys["wheel_speeds_applied"] = xp.stack(applied)
-    keys["body_velocity"] = xp.stack(body)
+    if xp.name == "math":  # floats: the three vectors are views of one new array
+        values = np.array((*commanded, *applied, *body), _FLOAT64)
+        keys["wheel_speeds_commanded"] = values[:3]
+        keys["wheel_speeds_applied"] = values[3:6]
+        keys["body_velocity"] = values[6:]
+    else:
+        keys["wheel_speeds_commanded"] = xp.stack(commanded)
+        keys["wheel_speeds_applied"] = xp.stack(applied)
+        keys["body_velocity"] = xp.stack(body)
     keys["saturated"] = cost.saturated
     keys["speed"] = xp.hypot(u, v)
     keys["virtual_vehicle_speed"] = ev.law.k_s * u_R

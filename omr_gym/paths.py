@@ -506,17 +506,22 @@ class _ClosedAnalyticPath(Path):
 
     @functools.cached_property
     def _map(self) -> _FourierMap:
-        return _FourierMap(self._speed, self.period)
+        fourier = _FourierMap(self._speed, self.period)
+        # The map's own method and length stand in for the two below from now on: a look-up
+        # in the instance, not a Python call, at every frame of the single env.
+        self.__dict__["parameter"] = fourier.at
+        self.__dict__["length"] = fourier.length
+        return fourier
 
     def _build_map(self) -> None:
         _ = self._map
 
-    @property
-    def length(self) -> float:
+    @functools.cached_property
+    def length(self) -> float:  # type: ignore[override]  # replaced by a plain value once the map exists
         return self._map.length
 
     def parameter(self, s, xp=NUMPY):
-        return self._map.at(s, xp)  # a method call: cheaper than calling the object
+        return self._map.at(s, xp)
 
     def _abs_curvature(self, t: np.ndarray) -> np.ndarray:
         _, _, dx, dy, ddx, ddy = self.curve(t)

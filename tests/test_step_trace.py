@@ -28,9 +28,14 @@ def test_the_envs_reproduce_the_recording(name, fixture):
 
 def test_a_changed_result_is_found(fixture, monkeypatch):
     """The comparison can fail: a cost off by one part in 1e8 is a mismatch."""
-    import omr_gym.cost
+    import omr_gym.env
 
-    original = omr_gym.cost.speed_cost
-    monkeypatch.setattr(omr_gym.cost, "speed_cost", lambda R, u, u_ref: original(R, u, u_ref) * (1 + 1e-8))
+    original = omr_gym.env.stage_cost
+
+    def off(*args):
+        cost = original(*args)
+        return cost._replace(speed=cost.speed * (1 + 1e-8))
+
+    monkeypatch.setattr(omr_gym.env, "stage_cost", off)
     message = compare("clip", fixture, exact=False)
     assert message is not None and "differs" in message
