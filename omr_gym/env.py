@@ -204,8 +204,9 @@ class OMRPathFollowEnv(gym.Env):
             believed, truth = moved, None
         else:
             believed, truth = self._plant_step(ev, u_act, moved, drive)
-        new = self._sense(new_named(State, (float(moved.x), float(moved.y), float(moved.theta), float(moved.s))))
-        off_path, path_end = episode_end(cfg, self.path, self._true_ev, new.s, MATH)
+        s = float(moved.s)
+        true_new = self._sense(new_named(State, (float(moved.x), float(moved.y), float(moved.theta), s)))
+        off_path, path_end = episode_end(cfg, self.path, true_new, s, MATH)
         info = self._info(truth, (u_act, ev, believed, cost))
         info["action"] = u_R  # the u_R chosen (under a delay it acts later)
         info["off_path"] = off_path
@@ -236,8 +237,8 @@ class OMRPathFollowEnv(gym.Env):
         }
         return moved._replace(applied=applied, body=body), truth
 
-    def _sense(self, state: State) -> State:
-        """Take the true state: measure the pose, evaluate the law there and the true errors."""
+    def _sense(self, state: State) -> LawEvaluation:
+        """Take the true state: measure the pose, evaluate the law there and the true errors (returned)."""
         cfg, plant = self.config, self._plant
         self._state = measured = state
         if plant is not None:
@@ -245,13 +246,13 @@ class OMRPathFollowEnv(gym.Env):
             measured = State(*measure(state.x, state.y, state.theta, noise, plant.settings), state.s)
         self._measured = measured
         self._ev = ev = evaluate_law(measured, self.path, cfg, MATH)
-        if plant is None:
-            self._true_ev = ev
-        else:
+        true_ev = ev
+        if plant is not None:
             x_e, y_e, theta_e = tracking_errors(state.x, state.y, state.theta, ev.frame, MATH)
-            self._true_ev = ev._replace(x_e=x_e, y_e=y_e, theta_e=theta_e)
+            true_ev = ev._replace(x_e=x_e, y_e=y_e, theta_e=theta_e)
+        self._true_ev = true_ev
         self._u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max, MATH)
-        return state
+        return true_ev
 
     def _info(
         self, truth: dict[str, Any] | None, step: tuple[float, LawEvaluation, Advance, StageCost] | None

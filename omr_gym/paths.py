@@ -517,7 +517,7 @@ class _ClosedAnalyticPath(Path):
         _ = self._map
 
     @functools.cached_property
-    def length(self) -> float:  # type: ignore[override]  # replaced by a plain value once the map exists
+    def length(self) -> float:  # replaced by a plain value once the map exists
         return self._map.length
 
     def parameter(self, s, xp=NUMPY):
