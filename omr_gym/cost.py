@@ -28,12 +28,16 @@ class StageCost(NamedTuple):
         speed: R (u_R - u_ref)^2.
         wheel: ``wheel_penalty`` * sum_i max(0, |q_i| - q_max)^2 (0 by default).
         saturated: whether a commanded |q_i| exceeds q_max (1 + SATURATION_TOLERANCE).
+        constraint: the step's constraint cost (``info["cost"]``), in m/s x s: Delta times
+            how far the peak commanded wheel speed exceeds the wheel limit, 0 within it (to
+            SATURATION_TOLERANCE).  Its sum over an episode is the integral of the excess.
     """
 
     tracking: Value
     speed: Value
     wheel: Value
     saturated: Value
+    constraint: Value
 
     @property
     def total(self) -> Value:
@@ -51,22 +55,34 @@ def over_limit(law: LawOutput, u_R: Value, q_limit: Value) -> Value:
     return law.peak * u_R > q_limit * (1.0 + SATURATION_TOLERANCE)
 
 
-def stage_cost(config: EnvConfig, ev: LawEvaluation, u_R: Value, xp: Namespace = NUMPY) -> StageCost:
+def stage_cost(
+    config: EnvConfig, ev: LawEvaluation, u_R: Value, xp: Namespace = NUMPY, q_limit: Value = None
+) -> StageCost:
     """The stage cost of a step with forward velocity u_R (m/s) (see :class:`StageCost`).
 
     ``ev`` is the law evaluated at the sampling instant (on a perturbed robot: the law the
     robot computes, with the true errors); ``xp`` the backend namespace.  The weights are
     ``config.Q``, ``config.R`` (about ``config.u_ref``) and ``config.wheel_penalty``; the MPC's
     prediction prices its steps with the same function (its weights in a copy of the config).
+    ``q_limit``: the wheel limit in m/s the constraint cost is measured against (a perturbed
+    robot's true limit); None for ``config.robot.q_max``.
     """
     law, q_max, Q = ev.law, config.robot.q_max, config.Q
     tracking = Q[0] * ev.x_e**2 + Q[1] * ev.y_e**2 + Q[2] * ev.theta_e**2
     speed = config.R * (u_R - config.u_ref) ** 2
     saturated = over_limit(law, u_R, q_max)
-    if xp.name == "math" and not (config.wheel_penalty and saturated):
-        return new_named(StageCost, (tracking, speed, 0.0, saturated))
-    if xp.name == "numpy" and not config.wheel_penalty:
-        return StageCost(tracking, speed, np.zeros(np.shape(tracking)), saturated)
+    if q_limit is None:
+        q_limit, violated = q_max, saturated
+    else:
+        violated = over_limit(law, u_R, q_limit)
+    if xp.name == "math":
+        constraint = config.dt * (law.peak * u_R - q_limit) if violated else 0.0
+        if not (config.wheel_penalty and saturated):
+            return new_named(StageCost, (tracking, speed, 0.0, saturated, constraint))
+    else:
+        constraint = xp.where(violated, config.dt * (law.peak * u_R - q_limit), 0.0)
+        if xp.name == "numpy" and not config.wheel_penalty:
+            return StageCost(tracking, speed, np.zeros(np.shape(tracking)), saturated, constraint)
     e1, e2, e3 = (xp.maximum(xp.abs(q * u_R) - q_max, 0.0) for q in (law.q1, law.q2, law.q3))
     wheel = config.wheel_penalty * (e1 * e1 + e2 * e2 + e3 * e3)
-    return StageCost(tracking, speed, wheel, saturated)
+    return StageCost(tracking, speed, wheel, saturated, constraint)

@@ -197,8 +197,8 @@ class OMRPathFollowEnv(gym.Env):
         cfg, plant = self.config, self._plant
         u_R = self._check_action(action)
         u_act = u_R if plant is None or not plant.settings.delay_steps else float(plant.send(np.array((u_R,)))[0])
-        cost = stage_cost(cfg, true_ev, u_act, MATH)
         drive = self._drive
+        cost = stage_cost(cfg, true_ev, u_act, MATH, None if plant is None else drive.limit_ratio * cfg.robot.q_max)
         moved = advance(state, u_act, ev.law, cfg, self._saturation, drive, MATH)
         if plant is None:  # the paper's robot moves as its controller believes
             believed, truth = moved, None

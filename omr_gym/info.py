@@ -106,6 +106,14 @@ INFO_KEYS: tuple[InfoKey, ...] = (
     InfoKey("cost_tracking", "", (), "step", "x^T Q x at the sampling instant"),
     InfoKey("cost_speed", "", (), "step", "R (u_R - u_ref)^2"),
     InfoKey("cost_wheel", "", (), "step", "wheel_penalty * sum_i max(0, |q_i| - q_max)^2"),
+    InfoKey(
+        "cost",
+        "m",
+        (),
+        "step",
+        "the constraint cost (Safety-Gymnasium's and OmniSafe's key): Delta times the excess of the peak "
+        "commanded wheel speed over the (true) wheel limit (m/s x s), 0 within it",
+    ),
     InfoKey("off_path", "", (), "step", "terminated: farther than max_distance from the virtual vehicle"),
     InfoKey("path_end", "", (), "step", "terminated: the virtual vehicle reached the end of an open path"),
 )
@@ -165,6 +173,7 @@ def step_info(
     keys["cost_tracking"] = cost.tracking
     keys["cost_speed"] = cost.speed
     keys["cost_wheel"] = cost.wheel
+    keys["cost"] = cost.constraint
     return keys
 
 

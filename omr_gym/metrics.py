@@ -45,6 +45,7 @@ class EpisodeMetrics:
     max_wheel_speed: float  # largest applied |q_i|, m/s
     max_wheel_speed_commanded: float  # largest commanded |q_i|, m/s
     saturated_steps: int  # steps whose commanded wheel speeds exceeded the (true) q_max
+    limit_excess: float  # the commanded wheel speed's excess over the (true) limit integrated over time, m/s x s
     episode_cost: float  # sum of the stage costs (minus the return)
     steps: int
 
@@ -62,6 +63,7 @@ def compute_metrics(
     wheels_commanded: np.ndarray | None = None,
     saturated: np.ndarray | None = None,
     stage_costs: np.ndarray | None = None,
+    constraint_costs: np.ndarray | None = None,
 ) -> EpisodeMetrics:
     """Table 1's indices from arrays.
 
@@ -74,6 +76,7 @@ def compute_metrics(
         wheels_commanded: (K, 3) commanded wheel speeds per step, m/s.
         saturated: (K,) whether the commanded wheel speeds exceeded q_max.
         stage_costs: (K,) stage cost per step (minus the reward).
+        constraint_costs: (K,) constraint cost per step (``info["cost"]``), m/s x s.
     """
     e = np.asarray(tracking_errors, dtype=float).reshape(-1, 3)
     v = np.asarray(speeds, dtype=float).ravel()
@@ -100,6 +103,7 @@ def compute_metrics(
         max_wheel_speed=peak(wheels_applied),
         max_wheel_speed_commanded=peak(wheels_commanded),
         saturated_steps=int(np.sum(saturated)) if saturated is not None else 0,
+        limit_excess=float(np.sum(constraint_costs)) if constraint_costs is not None else 0.0,
         episode_cost=float(np.sum(stage_costs)) if stage_costs is not None else 0.0,
         steps=len(v),
     )
@@ -139,6 +143,7 @@ class EpisodeRecorder:
         self.speeds: list[float] = []
         self.rewards: list[float] = []
         self.saturated: list[bool] = []
+        self.constraint: list[float] = []
         self.wheels_commanded: list[np.ndarray] = []
         self.wheels_applied: list[np.ndarray] = []
         self.body: list[np.ndarray] = []
@@ -162,6 +167,7 @@ class EpisodeRecorder:
         self.speeds.append(math.hypot(float(body[0]), float(body[1])))
         self.rewards.append(float(reward))
         self.saturated.append(bool(truth["saturated"]))
+        self.constraint.append(float(info["cost"]))
         self.wheels_commanded.append(np.asarray(info["wheel_speeds_commanded"], dtype=float))
         self.wheels_applied.append(np.asarray(truth["wheel_speeds_applied"], dtype=float))
         self.body.append(body)
@@ -178,6 +184,7 @@ class EpisodeRecorder:
             np.array(self.wheels_commanded).reshape(-1, 3),
             np.array(self.saturated),
             -np.array(self.rewards),
+            np.array(self.constraint),
         )
 
     def trace(self) -> dict[str, np.ndarray]:

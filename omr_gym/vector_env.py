@@ -381,7 +381,8 @@ class OMRPathFollowVectorEnv(VectorEnv):
         u_act = u_R if plant is None else plant.send(u_R)  # the actuation delay
         e = self._true_errors
         true_ev = ev if plant is None else ev._replace(x_e=e[0], y_e=e[1], theta_e=e[2])
-        cost = stage_cost(cfg, true_ev, u_act)  # on what really happens
+        q_true = None if plant is None else plant.limit_ratio * cfg.robot.q_max
+        cost = stage_cost(cfg, true_ev, u_act, NUMPY, q_true)  # on what really happens
         state = State(self._x, self._y, self._theta, self._s)
         moved = advance(state, u_act, ev.law, cfg, self._saturation, self._drive(), NUMPY)
         believed = moved

@@ -192,22 +192,28 @@ def _mask(name: str, entries: dict[str, np.ndarray]) -> np.ndarray | None:
     return None
 
 
+def _added(key: str) -> bool:
+    """Keys the current code gives that the recording did not have (see :func:`compare`)."""
+    path = key.split(":", 1)[1]
+    return "truth._" in path or path.endswith("TimeLimit.truncated") or path.rsplit(".", 1)[-1] in ("cost", "_cost")
+
+
 def compare(name: str, fixture: Any, exact: bool) -> str | None:
     """None if case ``name`` matches the fixture, else a one-line description of the first mismatch.
 
     Where the batched env masks a key out (Gymnasium's ``"_" + key``), only the sub-envs
     it is given for are compared.  The current code may give more keys than the fixture only
     where the recording's batched env gave none: the masks inside ``info["truth"]`` (a dict of
-    arrays with masks, where the recording had a NumPy record array); and
-    ``info["TimeLimit.truncated"]``, which importing rl-zoo3 adds to every Gymnasium time limit
-    (it replaces Gymnasium's ``TimeLimit`` wrapper).
+    arrays with masks, where the recording had a NumPy record array); ``info["cost"]``, the
+    constraint cost added since; and ``info["TimeLimit.truncated"]``, which importing rl-zoo3
+    adds to every Gymnasium time limit (it replaces Gymnasium's ``TimeLimit`` wrapper).
     """
     got = _entries(*(str(a) if i == 0 else a for i, a in enumerate(run_case(name))))
     want = _entries(str(fixture[f"{name}.names"]), fixture[f"{name}.values"])
     missing = [k for k in want if k not in got]
     if missing:
         return f"{name}: {len(missing)} keys missing, first {missing[0]!r}"
-    extra = [k for k in got if k not in want and "truth._" not in k and not k.endswith("TimeLimit.truncated")]
+    extra = [k for k in got if k not in want and not _added(k)]
     if extra:
         return f"{name}: {len(extra)} keys added, first {extra[0]!r}"
     for key, old in want.items():
