@@ -53,10 +53,14 @@ def _stack_columns(values: Any) -> np.ndarray:
     Written as a loop of column assignments, which is several times quicker for the batched
     env's few (N,) arrays and scalars than stacking broadcast views.
     """
-    shape = np.broadcast_shapes(*(np.shape(v) for v in values))
-    out = np.empty((*shape, len(values)))
-    for j, v in enumerate(values):
-        out[..., j] = v
+    out = np.empty((*np.shape(values[0]), len(values)))
+    try:  # the usual case: every value has the first one's shape
+        for j, v in enumerate(values):
+            out[..., j] = v
+    except ValueError:  # a scalar first, or shapes that only broadcast together
+        out = np.empty((*np.broadcast_shapes(*(np.shape(v) for v in values)), len(values)))
+        for j, v in enumerate(values):
+            out[..., j] = v
     return out
 
 

@@ -121,7 +121,8 @@ def observe(
         # builtin calls, and zip's strict check done once above.
         clipped = [h if h < (m := lo if lo > o else o) else m for o, lo, h in zip(obs, low, high, strict=False)]
         return np.array(clipped, np.float32)
-    values = np.stack(obs, axis=-1)
+    values = xp.stack(obs)
     if history is not None and np.shape(history)[-1]:
         values = np.concatenate([values, history], axis=-1)
-    return np.clip(values, low, high).astype(np.float32)
+    np.maximum(values, low, out=values)  # np.clip's result, without its Python wrapper
+    return np.minimum(values, high, out=values).astype(np.float32)

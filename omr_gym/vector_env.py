@@ -300,7 +300,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
             a = np.asarray(actions)
         except (TypeError, ValueError):
             raise ValueError(f"actions must be numbers (u_R in m/s), got {actions!r}") from None
-        if a.dtype == np.bool_ or not np.issubdtype(a.dtype, np.number) or a.dtype.kind == "c":
+        if a.dtype.kind not in "fiu":  # booleans, complex numbers and objects are not speeds
             raise ValueError(f"actions must be real numbers (u_R in m/s), got dtype {a.dtype}")
         if a.shape not in ((self.num_envs,), (self.num_envs, 1)):
             raise ValueError(f"actions must have shape ({self.num_envs}, 1) or ({self.num_envs},), got {a.shape}")
@@ -396,8 +396,9 @@ class OMRPathFollowVectorEnv(VectorEnv):
         self._truth_step = self._truth_of_step(ev, u_act, moved, step_keys, cost.saturated)
         self._x, self._y, self._theta, self._s = moved.x, moved.y, moved.theta, moved.s
         self._steps += 1
-        skip = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else ~self._all
-        self._sense(np.flatnonzero(~skip))  # the sub-envs reset at this step measure at their reset
+        if plant is not None:  # the sub-envs reset at this step measure at their reset
+            skip = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else ~self._all
+            self._sense(np.flatnonzero(~skip))
         self._evaluate(self._groups)
         return self._finish_step(-cost.total, step_keys)
 
