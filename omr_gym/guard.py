@@ -26,6 +26,7 @@ never raises the speed: it is a filter, not a controller.
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -33,10 +34,22 @@ import numpy as np
 
 from omr_gym.backend import MATH, NUMPY, Namespace
 from omr_gym.config import EnvConfig
+from omr_gym.control_law import max_feasible_speed
 from omr_gym.controller import Controller
+from omr_gym.dynamics import Drive, State, advance, evaluate_law
 from omr_gym.observation import action_from_speed, speed_from_action
+from omr_gym.perturbation import lag_factors
+from omr_gym.validation import finite_float
 
-__all__ = ["GUARD_MARGIN", "GuardedAgent", "WheelLimitGuard", "guard_speed"]
+__all__ = [
+    "GUARD_MARGIN",
+    "GuardedAgent",
+    "PlantGuard",
+    "PlantGuardedAgent",
+    "PlantWheelLimitGuard",
+    "WheelLimitGuard",
+    "guard_speed",
+]
 
 #: Relative margin inside the closed-form limit: about 8 float32 ulps (2**-23 ~ 1.2e-7 each).
 GUARD_MARGIN = 1e-6
@@ -119,4 +132,195 @@ class WheelLimitGuard(gym.Wrapper):
         # Anything else (NaN, wrong shape) goes through unchanged: the env refuses it.
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._limit = float(info["max_feasible_speed"])
+        return obs, reward, terminated, truncated, info
+
+
+# --------------------------------------------------------------------------------------
+# The guard for a perturbed robot
+# --------------------------------------------------------------------------------------
+
+
+class PlantGuard:
+    """The wheel-limit guard for a robot with an actuation delay, a motor lag and a sagging battery.
+
+    What it knows is the robot's specification, the design constants a controller on the
+    robot has (``env.unwrapped.config.plant``: the delay d in steps, the motor time constant
+    tau, the battery's sag range; :func:`omr_gym.history.design_values`), and what the robot
+    measures (``info``'s pose and s) -- never ``info["truth"]``.  At each step it bounds the
+    u_R to send by the largest speed that keeps every commanded wheel within the **worst-case
+    true limit** (1 - battery_sag) q_max, times (1 - ``margin``), **at the state where that u_R
+    will act**: it rolls the d commands in flight through the nominal model with the motor
+    lag (:func:`omr_gym.dynamics.advance`, the env's own step), from its estimate of the
+    motors, which it tracks from what it sent (the env's motor update: exact while the wheels
+    are within the limit, which the guard keeps).
+
+    What it guarantees: on a robot whose only imperfections are the delay, the motor lag and
+    the battery sag (any true limit in the sag range), no commanded wheel ever exceeds the
+    true limit, whatever the actions asked for (tests/test_plant_guard.py drives adversarial
+    action sequences): the prediction is then exact, and the commands in flight were guarded
+    in turn.  With d = 0 it also holds under pose noise (the u_R acts at once, at the state
+    the guard sees).  The float32 cast of the action is accounted for (:func:`float32_below`).
+
+    What it does not guarantee: under pose noise with a delay, wheel slip or a wrong wheel
+    distance the predicted state differs from the one where the command acts, so the bound
+    is approximate; ``margin`` buys room for that (docs/robustness.md measures the violations
+    that remain on the presets).  It does not keep the robot on the path, and it never raises
+    a speed: it is a filter.
+
+    Args:
+        config: the env's configuration (``env.unwrapped.config``).
+        margin: the relative margin inside the worst-case true limit, in [0, 1).
+    """
+
+    def __init__(self, config: EnvConfig, margin: float = 0.0) -> None:
+        if not isinstance(config, EnvConfig):
+            raise ValueError(f"PlantGuard needs the env's EnvConfig (env.unwrapped.config), got {config!r}")
+        margin = finite_float("margin", margin)
+        if not 0.0 <= margin < 1.0:
+            raise ValueError(f"margin must lie in [0, 1), got {margin!r}")
+        plant = config.plant
+        self.config, self.margin = config, margin
+        self.delay = plant.delay_steps
+        #: The limit the commanded wheels are kept within, m/s: the battery's worst case, less the margin.
+        self.limit = (1.0 - plant.battery_sag) * config.robot.q_max * (1.0 - margin)
+        self._lag = lag_factors(plant, config.dt)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new episode: nothing in flight, the motors at rest."""
+        self._queue: deque[float] = deque([0.0] * self.delay)
+        self._motor: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def _drive(self) -> Drive:
+        """The nominal robot's wheels with the known lag, from the motor estimate."""
+        return Drive(self._motor, self._lag, 1.0, (1.0, 1.0, 1.0), self.config.robot.wheel_distance)
+
+    def speed_limit(self, info: dict[str, Any], path: Any) -> float:
+        """The largest u_R in m/s that keeps the wheels within :attr:`limit` where it will act.
+
+        Args:
+            info: the env's info at this step (``pose``, ``s``).
+            path: the episode's path (``info["path"]`` at reset).
+        """
+        cfg = self.config
+        z = State(*(float(v) for v in info["pose"]), float(info["s"]))
+        if not self._queue:  # it acts now, at the state the robot measured
+            return float(max_feasible_speed(evaluate_law(z, path, cfg, MATH).law, self.limit))
+        drive = self._drive()
+        for u_act in self._queue:  # the commands in flight act first
+            law = evaluate_law(z, path, cfg, MATH).law
+            moved = advance(z, u_act, law, cfg, None, drive, MATH)
+            z = State(float(moved.x), float(moved.y), float(moved.theta), float(moved.s))
+            drive = drive._replace(motor=moved.motor)
+        return float(max_feasible_speed(evaluate_law(z, path, cfg, MATH).law, self.limit))
+
+    def sent(self, u_R: float, info: dict[str, Any], path: Any) -> None:
+        """Record the u_R sent at this step (after the guard): the queue and the motors' estimate."""
+        u_act = self._queue[0] if self._queue else u_R
+        if self._lag is not None:
+            cfg = self.config
+            z = State(*(float(v) for v in info["pose"]), float(info["s"]))
+            law = evaluate_law(z, path, cfg, MATH).law
+            moved = advance(z, u_act, law, cfg, None, self._drive(), MATH)
+            m1, m2, m3 = moved.motor
+            self._motor = (float(m1), float(m2), float(m3))
+        if self._queue:
+            self._queue.append(u_R)
+            self._queue.popleft()
+
+    def guard(self, u_R: float, info: dict[str, Any], path: Any) -> float:
+        """``u_R`` (m/s) limited by :meth:`speed_limit`, recorded as sent."""
+        limit = self.speed_limit(info, path)
+        u = u_R if not limit < u_R else limit
+        self.sent(u, info, path)
+        return u
+
+
+def float32_below(u_R: float, limit: float, config: EnvConfig) -> np.ndarray:
+    """The env's float32 action for u_R (m/s), stepped down until the u_R it maps to is at most ``limit``.
+
+    Libraries send float32 actions; the cast can raise u_R by an ulp, which would cross an
+    exact limit.  Returns the (1,) float32 action.
+    """
+    action = np.array([action_from_speed(config, u_R)], dtype=np.float32)
+    while float(speed_from_action(config, float(action[0]))) > limit and math.isfinite(float(action[0])):
+        action = np.nextafter(action, np.float32(-np.inf), dtype=np.float32)
+    return action
+
+
+class PlantGuardedAgent:
+    """An agent whose every u_R passes through a :class:`PlantGuard` (the perturbed robot's guard).
+
+    Args:
+        agent: the controller to guard.
+        config: the env's configuration (``env.unwrapped.config``).
+        margin: as :class:`PlantGuard`.
+    """
+
+    def __init__(self, agent: Controller, config: EnvConfig, margin: float = 0.0) -> None:
+        self.agent = agent
+        self.plant_guard = PlantGuard(config, margin)
+        self._path: Any = None
+
+    def reset(self) -> None:
+        """Reset the wrapped agent and the guard."""
+        self.agent.reset()
+        self.plant_guard.reset()
+        self._path = None
+
+    def act(self, observation: np.ndarray, info: dict[str, Any]) -> float:
+        """The wrapped agent's u_R in m/s, limited by the guard."""
+        self._path = info.get("path", self._path)
+        if self._path is None:
+            raise ValueError("PlantGuardedAgent needs info['path'] at reset (the info of OMRPathFollow-v0)")
+        u = float(self.agent.act(observation, info))
+        return self.plant_guard.guard(u, info, self._path)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.__dict__["agent"], name)
+
+
+class PlantWheelLimitGuard(gym.Wrapper):
+    """A Gymnasium wrapper that passes every action through a :class:`PlantGuard`.
+
+    The action is clipped to the action space, mapped to u_R, limited by the guard and sent
+    as the float32 action whose u_R is within the limit (:func:`float32_below`).  Reward and
+    info are the env's; ``info["action"]`` is the u_R applied.  Use it to train or act with
+    any RL library on a perturbed robot (the class docstring of :class:`PlantGuard`: what it
+    guarantees and what it does not).
+
+    Args:
+        env: an ``OMRPathFollow-v0`` env (possibly wrapped; its own action space).
+        margin: as :class:`PlantGuard`.
+    """
+
+    def __init__(self, env: gym.Env, margin: float = 0.0) -> None:
+        config = getattr(env.unwrapped, "config", None)
+        if not isinstance(config, EnvConfig):
+            raise ValueError(f"PlantWheelLimitGuard guards OMRPathFollow-v0, got {env.unwrapped!r}")
+        super().__init__(env)
+        self.plant_guard = PlantGuard(config, margin)
+        self._info: dict[str, Any] = {}
+        self._path: Any = None
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        """Reset the env and the guard."""
+        obs, info = self.env.reset(**kwargs)
+        self.plant_guard.reset()
+        self._info, self._path = info, info["path"]
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env with the guarded action."""
+        a = np.asarray(action)
+        if a.size == 1 and a.dtype.kind == "f" and np.all(np.isfinite(a)):
+            cfg = self.plant_guard.config
+            low, high = self.action_space.low.item(), self.action_space.high.item()  # type: ignore[attr-defined]
+            u = float(speed_from_action(cfg, min(max(float(a.reshape(())), low), high)))
+            limit = self.plant_guard.speed_limit(self._info, self._path)
+            action = float32_below(min(u, limit), limit, cfg)
+            self.plant_guard.sent(float(speed_from_action(cfg, float(action[0]))), self._info, self._path)
+        # Anything else (NaN, wrong shape) goes through unchanged: the env refuses it.
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._info = info
         return obs, reward, terminated, truncated, info
