@@ -203,7 +203,7 @@ class PlantGuard:
             path: the episode's path (``info["path"]`` at reset).
         """
         cfg = self.config
-        z = State(*(float(v) for v in info["pose"]), float(info["s"]))
+        z = _state_of(info)
         if not self._queue:  # it acts now, at the state the robot measured
             return float(max_feasible_speed(evaluate_law(z, path, cfg, MATH).law, self.limit))
         drive = self._drive()
@@ -219,9 +219,8 @@ class PlantGuard:
         u_act = self._queue[0] if self._queue else u_R
         if self._lag is not None:
             cfg = self.config
-            z = State(*(float(v) for v in info["pose"]), float(info["s"]))
-            law = evaluate_law(z, path, cfg, MATH).law
-            moved = advance(z, u_act, law, cfg, None, self._drive(), MATH)
+            law = evaluate_law(_state_of(info), path, cfg, MATH).law
+            moved = advance(_state_of(info), u_act, law, cfg, None, self._drive(), MATH)
             m1, m2, m3 = moved.motor
             self._motor = (float(m1), float(m2), float(m3))
         if self._queue:
@@ -234,6 +233,12 @@ class PlantGuard:
         u = u_R if not limit < u_R else limit
         self.sent(u, info, path)
         return u
+
+
+def _state_of(info: dict[str, Any]) -> State:
+    """The measured (x, y, theta, s) of an info, as floats."""
+    x, y, theta = (float(v) for v in info["pose"])
+    return State(x, y, theta, float(info["s"]))
 
 
 def float32_below(u_R: float, limit: float, config: EnvConfig) -> np.ndarray:
