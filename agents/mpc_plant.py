@@ -24,7 +24,7 @@ the predicted state.
 A model equal to the nominal robot (no delay, no lag, traction 1, the nominal q_max and L_w)
 takes :class:`agents.mpc.MPCAgent`'s own model and code path: the agent is then MPC15 bit for
 bit.  The agent never reads ``info["truth"]``: the model is given, by :meth:`set_plant` (the
-oracle wrapper ``harness.oracle`` hands it the episode's true plant) or the constructor (the
+oracle wrapper ``agents.oracle`` hands it the episode's true plant) or the constructor (the
 deployable robust variant, :func:`robust_plant`).
 """
 

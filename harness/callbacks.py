@@ -108,7 +108,7 @@ class SelectOnValidation(_Periodic):
 
     It scores the policy at the first step (before any update: the starting policy), every
     ``every`` steps and at the end of training, with ``score(model.policy)`` (a dict with
-    ``"cost"``, lower is better; :func:`harness.validation.validation_cost`), keeps a copy of
+    ``"cost"``, lower is better; :func:`harness.validation_set.validation_cost`), keeps a copy of
     the weights of the best one (the earliest on a tie), writes every score to
     ``scores_file`` (atomically) and logs ``validation/cost``.  At the end of training the
     policy's weights are those of the best score.  A resumed run selects afresh, among the

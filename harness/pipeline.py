@@ -16,7 +16,7 @@ A run directory ``runs/<env>__ppo__s<seed>__<time>`` holds ``args.json``, the BC
 ``bc_omr.zip``, the final ``ppo_omr.zip``, ``checkpoints/``, the TensorBoard log ``tb/``,
 ``evaluations.json`` (the deterministic policy against MPC15 on the paper scenario, every
 ``eval_freq`` steps), ``validation.json`` (the validation scores: the run ends with the best
-scored weights, :mod:`harness.validation`) and ``wall_time.txt``.  Every model file is written atomically and
+scored weights, :mod:`harness.validation_set`) and ``wall_time.txt``.  Every model file is written atomically and
 carries the metadata that :meth:`agents.policy.PolicyAgent.load` needs; an interrupt
 during PPO saves ``checkpoints/ppo_interrupted_<steps>_steps.zip`` and re-raises
 ``KeyboardInterrupt``.  No observation normalisation is used (the observation is bounded

@@ -12,7 +12,7 @@ before its heavy imports, :func:`harness.signals.run_cli`).
 
 Modules: :mod:`harness.train_options` (the options, their defaults, help and checks),
 :mod:`harness.pipeline` (the stages, run directory, resume), :mod:`harness.callbacks`
-(SB3 callbacks), :mod:`harness.model_io` (atomic model files), :mod:`harness.policy_eval`
+(SB3 callbacks), :mod:`agents.model_files` (atomic model files), :mod:`harness.policy_eval`
 (a policy against MPC15).
 """
 
