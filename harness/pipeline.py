@@ -44,6 +44,7 @@ import json
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -386,9 +387,8 @@ def train(options: TrainOptions) -> Path:
             raise
         raise RunDirError(f"cannot create a run directory in {options.output_dir}: {os_error_text(exc)}") from exc
     _say(f"run directory: {run_dir}")
-    model: PPO | None = None
-    try:
-        model = _start(options, run_dir)
+    with _keeping_model(options, run_dir, start) as kept:
+        model = kept["model"] = _start(options, run_dir)
         if options.bc_episodes > 0:
             record = behaviour_cloning(model, options)
             save_stage(model, run_dir / "bc_omr.zip", options, "bc", **record)
@@ -397,13 +397,26 @@ def train(options: TrainOptions) -> Path:
             report_paper("BC policy on the paper scenario:", model, options, reference)
         train_ppo(model, options, run_dir, reference, [])
         _finish(model, options, run_dir, reference)
+    return run_dir
+
+
+@contextlib.contextmanager
+def _keeping_model(options: TrainOptions, run_dir: Path, start: float) -> Iterator[dict[str, PPO]]:
+    """The training stages' frame: a full disk keeps the model (``kept["model"]``) elsewhere.
+
+    An ``OSError`` of a full or vanishing disk, once the model exists, becomes
+    :func:`keep_model`'s error (the model saved where it fits, named in the message); the
+    wall time is written in every case.
+    """
+    kept: dict[str, PPO] = {}
+    try:
+        yield kept
     except OSError as exc:
-        if model is None or not _disk_error(exc):
+        if "model" not in kept or not _disk_error(exc):
             raise
-        raise keep_model(model, options, run_dir, exc) from exc
+        raise keep_model(kept["model"], options, run_dir, exc) from exc
     finally:
         _wall_time(run_dir, start)
-    return run_dir
 
 
 def _start(options: TrainOptions, run_dir: Path) -> PPO:
@@ -561,20 +574,13 @@ def resume(plan: Resume) -> Path:
             raise
         raise RunDirError(f"cannot write {run_dir / 'args.json'}: {os_error_text(exc)}; nothing trained") from exc
     _say(f"run directory: {run_dir}; resuming from step {plan.timesteps} of {options.total_timesteps}")
-    model: PPO | None = None
-    try:
+    with _keeping_model(options, run_dir, start) as kept:
         torch.set_num_threads(1)
         torch.manual_seed(options.seed)
-        model = PPO.load(str(plan.checkpoint), env=make_vec_env(options), device="cpu")
+        model = kept["model"] = PPO.load(str(plan.checkpoint), env=make_vec_env(options), device="cpu")
         evaluations = run_dir / "evaluations.json"
         history = json.loads(evaluations.read_text()) if evaluations.is_file() else []
         reference = reference_or_none(options)
         train_ppo(model, options, run_dir, reference, history)
         _finish(model, options, run_dir, reference)
-    except OSError as exc:
-        if model is None or not _disk_error(exc):
-            raise
-        raise keep_model(model, options, run_dir, exc) from exc
-    finally:
-        _wall_time(run_dir, start)
     return run_dir
