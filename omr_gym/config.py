@@ -22,7 +22,7 @@ from omr_gym.dynamics import Integrator
 from omr_gym.perturbation import Perturbation, make_perturbation
 from omr_gym.robot import RobotParams
 from omr_gym.saturation import Saturation
-from omr_gym.validation import as_dataclass, is_number, non_negative_float, positive_float, unit_interval
+from omr_gym.validation import as_dataclass, in_range, is_number
 
 __all__ = ["CONFIG_KWARGS", "EPISODE_SECONDS", "PAPER", "ActionScale", "EnvConfig", "Observation", "make_config"]
 
@@ -60,7 +60,8 @@ class EnvConfig:
 
     Strings are accepted for the enumerated fields and dicts for ``robot`` and ``gains``;
     the instance holds the parsed values and validates itself (``ValueError`` naming the
-    field).
+    field and, for a number, its range: :data:`omr_gym.validation.RANGES`, docs/environment.md,
+    "Ranges").
 
     Attributes:
         robot: geometry and wheel limit (L_w = 0.2 m, delta = pi/6, q_max = 0.3 m/s).
@@ -113,14 +114,11 @@ class EnvConfig:
         set_(self, "saturation", Saturation.parse(self.saturation))
         set_(self, "observation", Observation.parse(self.observation))
         set_(self, "action_scale", ActionScale.parse(self.action_scale))
-        set_(self, "priority_share", unit_interval("priority_share", self.priority_share))
-        for name in ("u_ref", "u_max", "dt", "max_distance"):
-            set_(self, name, positive_float(name, getattr(self, name)))
-        for name in ("R", "wheel_penalty"):
-            set_(self, name, non_negative_float(name, getattr(self, name)))
+        for name in ("priority_share", "u_ref", "u_max", "dt", "max_distance", "R", "wheel_penalty"):
+            set_(self, name, in_range(name, getattr(self, name)))
         set_(self, "Q", _weights(self.Q))
         set_(self, "perturbation", make_perturbation(self.perturbation))
-        set_(self, "perturbation_scale", non_negative_float("perturbation_scale", self.perturbation_scale))
+        set_(self, "perturbation_scale", in_range("perturbation_scale", self.perturbation_scale))
         self.perturbation.scaled(self.perturbation_scale)  # a scaled range out of bounds fails here
         if self.u_ref > self.u_max:
             raise ValueError(f"u_ref ({self.u_ref}) must not exceed u_max ({self.u_max})")
@@ -152,7 +150,7 @@ def make_config(**kwargs: Any) -> EnvConfig:
     q_max = kwargs.pop("q_max", None)
     config = EnvConfig(**{k: v for k, v in kwargs.items() if v is not None or k not in ("robot", "gains")})
     if q_max is not None:
-        config = replace(config, robot=replace(config.robot, q_max=positive_float("q_max", q_max)))
+        config = replace(config, robot=replace(config.robot, q_max=in_range("q_max", q_max)))
     return config
 
 
@@ -164,7 +162,7 @@ def _weights(Q: Any) -> tuple[float, float, float]:
     if len(values) != 3 or not all(is_number(v) for v in values):
         shown = f"an array of shape {np.shape(Q)}" if hasattr(Q, "shape") else repr(Q)
         raise ValueError(f"Q must be three non-negative weights (the diagonal of Q), got {shown}")
-    q0, q1, q2 = (non_negative_float("Q", v) for v in values)
+    q0, q1, q2 = (in_range("Q", v) for v in values)
     return q0, q1, q2
 
 

@@ -16,7 +16,7 @@ from typing import NamedTuple
 from omr_gym.backend import NUMPY, Namespace, Value, new_named, wrap_angle
 from omr_gym.paths import PathFrame
 from omr_gym.robot import RobotParams, wheel_speeds
-from omr_gym.validation import finite_float, positive_float
+from omr_gym.validation import in_range
 
 __all__ = [
     "ControlGains",
@@ -33,11 +33,13 @@ class ControlGains:
     """Gains of Eq. 9 (paper values k1 = 1.1, k2 = 0.8, k3 = 10).
 
     Attributes:
-        k1: along-track gain, 1/m. The paper's 1.1 is outside its own stated range
-            0 < k1 <= 1; it is accepted (a warning-free choice, documented in docs/).
+        k1: along-track gain, 1/m, in (0, 100]. The paper's 1.1 is outside its own stated
+            range 0 < k1 <= 1; it is accepted (a warning-free choice, documented in docs/).
         k2: approach gain, dimensionless, in (0, 1) so that arcsin is defined.
-        k3: orientation gain, 1/m (omega = -k3 theta_e u_R).
-        eps: epsilon of sigma(y_e), in m; the paper does not state it.
+        k3: orientation gain, 1/m (omega = -k3 theta_e u_R), in (0, 1e3].
+        eps: epsilon of sigma(y_e), in m, in [1e-6, 1e6]; the paper does not state it.
+
+    The ranges are :data:`omr_gym.validation.RANGES`' (docs/environment.md, "Ranges").
     """
 
     k1: float = 1.1
@@ -46,11 +48,8 @@ class ControlGains:
     eps: float = 0.01
 
     def __post_init__(self) -> None:
-        for name in ("k1", "k3", "eps"):
-            object.__setattr__(self, name, positive_float(f"ControlGains.{name}", getattr(self, name)))
-        object.__setattr__(self, "k2", finite_float("ControlGains.k2", self.k2))
-        if not (0 < self.k2 < 1):
-            raise ValueError(f"ControlGains.k2 must lie in (0, 1) for arcsin, got {self.k2!r}")
+        for name in ("k1", "k2", "k3", "eps"):
+            object.__setattr__(self, name, in_range(f"ControlGains.{name}", getattr(self, name), name))
 
 
 def tracking_errors(

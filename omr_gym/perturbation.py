@@ -38,7 +38,7 @@ from omr_gym.backend import Value
 from omr_gym.choices import Choice
 from omr_gym.dynamics import Drive
 from omr_gym.robot import RobotParams
-from omr_gym.validation import as_dataclass, non_negative_float, non_negative_int
+from omr_gym.validation import RANGES, as_dataclass, in_range
 
 __all__ = [
     "MAX_DELAY_STEPS",
@@ -57,7 +57,7 @@ __all__ = [
 #: Rows of pose noise drawn at once (per reset and whenever used up): 64 steps, 3.2 s.
 NOISE_BLOCK = 64
 #: Largest actuation delay accepted, in steps (1 s at the paper's 0.05 s).
-MAX_DELAY_STEPS = 20
+MAX_DELAY_STEPS = int(RANGES["delay_steps"].high)
 
 
 @dataclass(frozen=True)
@@ -75,8 +75,13 @@ class Perturbation:
             [(1 - battery_sag) q_max, q_max], battery_sag in [0, 1).
         geometry_error: the true wheel distance is L_w (1 + e) with e drawn per episode
             in [-geometry_error, geometry_error], in [0, 0.5].
-        position_noise: standard deviation in m of the measured x and y.
-        heading_noise: standard deviation in rad of the measured theta.
+        position_noise: standard deviation in m of the measured x and y, in [0, 10].
+        heading_noise: standard deviation in rad of the measured theta, in [0, pi] (beyond,
+            the wrapped theta_e measured is uniform noise).
+
+    The ranges (:data:`omr_gym.validation.RANGES`, docs/environment.md, "Ranges") also bound
+    motor_time_constant, tau in [0, 10] s: with dt >= 1e-6 s, dt / tau >= 1e-7 and the
+    lag's factors keep nine digits.
     """
 
     delay_steps: int = 0
@@ -88,19 +93,8 @@ class Perturbation:
     heading_noise: float = 0.0
 
     def __post_init__(self) -> None:
-        set_ = object.__setattr__
-        delay = non_negative_int("Perturbation.delay_steps", self.delay_steps)
-        if delay > MAX_DELAY_STEPS:
-            raise ValueError(f"Perturbation.delay_steps must be at most {MAX_DELAY_STEPS}, got {delay}")
-        set_(self, "delay_steps", delay)
-        for name, upper, closed in (("slip", 1.0, False), ("battery_sag", 1.0, False), ("geometry_error", 0.5, True)):
-            value = non_negative_float(f"Perturbation.{name}", getattr(self, name))
-            if value > upper or (value == upper and not closed):
-                bracket = "]" if closed else ")"
-                raise ValueError(f"Perturbation.{name} must lie in [0, {upper:g}{bracket}, got {value!r}")
-            set_(self, name, value)
-        for name in ("motor_time_constant", "position_noise", "heading_noise"):
-            set_(self, name, non_negative_float(f"Perturbation.{name}", getattr(self, name)))
+        for f in fields(self):
+            object.__setattr__(self, f.name, in_range(f"Perturbation.{f.name}", getattr(self, f.name), f.name))
 
     @property
     def nominal(self) -> bool:
@@ -114,7 +108,7 @@ class Perturbation:
             ValueError: ``scale`` is negative or not a number, or a scaled range leaves its
                 interval (e.g. slip 0.6 at scale 2).
         """
-        k = non_negative_float("perturbation_scale", scale)
+        k = in_range("perturbation_scale", scale)
         if k == 1.0:
             return self
         values: dict[str, Any] = {f.name: getattr(self, f.name) * k for f in fields(self)}

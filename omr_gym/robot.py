@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from omr_gym.backend import NUMPY, Namespace, Value
-from omr_gym.validation import finite_float, positive_float
+from omr_gym.validation import in_range
 
 __all__ = [
     "RobotParams",
@@ -26,10 +26,14 @@ class RobotParams:
     """Geometry and actuator limit of the robot.
 
     Attributes:
-        wheel_distance: L_w, distance from the centre R to each wheel, in m (paper: 0.2).
+        wheel_distance: L_w, distance from the centre R to each wheel, in m (paper: 0.2),
+            in [1e-3, 10] m.
         wheel_angle: delta, angle of the wheel orientation in the body frame, in rad
-            (paper: pi/6, wheels 120 deg apart).
-        q_max: largest admissible wheel speed |q_i|, in m/s (paper: 0.3).
+            (paper: pi/6, wheels 120 deg apart), in (0, 17 pi/36] (85 deg: at pi/2 wheels 1
+            and 2 are parallel and Eq. 4's J is singular).
+        q_max: largest admissible wheel speed |q_i|, in m/s (paper: 0.3), in (0, 100] m/s.
+
+    The ranges are :data:`omr_gym.validation.RANGES`' (docs/environment.md, "Ranges").
     """
 
     wheel_distance: float = 0.2
@@ -37,12 +41,8 @@ class RobotParams:
     q_max: float = 0.3
 
     def __post_init__(self) -> None:
-        for name in ("wheel_distance", "q_max"):
-            object.__setattr__(self, name, positive_float(f"RobotParams.{name}", getattr(self, name)))
-        angle = finite_float("RobotParams.wheel_angle", self.wheel_angle)
-        object.__setattr__(self, "wheel_angle", angle)
-        if not 0 < angle < math.pi / 2:
-            raise ValueError(f"RobotParams.wheel_angle must lie in (0, pi/2) rad, got {self.wheel_angle!r}")
+        for name in ("wheel_distance", "wheel_angle", "q_max"):
+            object.__setattr__(self, name, in_range(f"RobotParams.{name}", getattr(self, name), name))
 
     @functools.cached_property
     def _wheel_terms(self) -> tuple[float, float, float]:
