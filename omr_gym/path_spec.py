@@ -30,6 +30,7 @@ points as a ``waypoints`` spec.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,8 +40,8 @@ from typing import Any
 import numpy as np
 
 from omr_gym.choices import Choice
-from omr_gym.paths import PATH_NAMES, Circle, FigureEight, Line, Path, WaypointPath, random_closed_curve
-from omr_gym.validation import positive_float
+from omr_gym.paths import PATH_NAMES, Circle, FigureEight, Line, Path, WaypointPath, random_closed_curve, waypoint_array
+from omr_gym.validation import RANGES, in_range, real_array
 
 __all__ = ["PATH_CHOICES", "PathKind", "PathSpec", "UnknownPathError", "make_path", "parse_path_spec"]
 
@@ -156,8 +157,10 @@ def parse_path_spec(spec: Any) -> PathSpec:
     Raises:
         UnknownPathError: A spec of no kind (an unknown name), naming what is accepted.
         ValueError: One line naming the spec and what is wrong: a size that is not a
-            positive number of metres or given to a path without one, an empty choice or an
-            open or non-name entry of one, waypoints that are not numbers.
+            positive number of metres, outside 1e-3 to 1e6 m or given to a path without one,
+            an empty choice or an open or non-name entry of one, waypoints that are not real
+            numbers (booleans and complex numbers refused) or lie outside +-1e6 m
+            (docs/environment.md, "Ranges").
     """
     if isinstance(spec, PathSpec):
         return spec
@@ -168,12 +171,11 @@ def parse_path_spec(spec: Any) -> PathSpec:
     if isinstance(spec, (list, tuple)) and (not spec or any(isinstance(entry, str) for entry in spec)):
         return _parse_choice(spec)
     if isinstance(spec, (np.ndarray, list, tuple)):
-        try:
-            points = np.asarray(spec, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"path waypoints must be an N x 2 array of numbers (x, y in m); valid paths: {PATH_CHOICES}"
-            ) from None
+        message = (
+            "path waypoints must be an N x 2 array of numbers (x, y in m: finite and real, no booleans); "
+            f"valid paths: {PATH_CHOICES}"
+        )
+        points = waypoint_array(real_array("path waypoints", spec, message))  # numbers, then their range
         return PathSpec(PathKind.WAYPOINTS, waypoints=points)
     raise UnknownPathError(f"unknown path {spec!r}; valid names: {PATH_CHOICES}")
 
@@ -185,11 +187,14 @@ def _parse_text(spec: str) -> PathSpec:
     if colon and name in PATH_NAMES:
         if name not in _SIZED:
             raise ValueError(f"unknown path {spec!r}: {name} takes no size; sizes are given as {_SIZED_TEXT}")
+        label = f"the size in path {spec!r}"
         try:
-            value = positive_float(f"the size in path {spec!r}", float(size))
+            value = float(size)
         except ValueError:
-            raise ValueError(f"the size in path {spec!r} must be a positive number of metres") from None
-        return PathSpec(PathKind.SIZED, name=name, size=value)
+            value = math.nan
+        if not math.isfinite(value) or value <= 0:
+            raise ValueError(f"{label} must be a positive number of metres, in {RANGES['path size']}")
+        return PathSpec(PathKind.SIZED, name=name, size=in_range(label, value, "path size"))
     if os.sep in spec or "/" in spec or PurePath(spec).suffix:
         return PathSpec(PathKind.FILE, file=spec)
     raise UnknownPathError(f"unknown path {spec!r}; valid names: {PATH_CHOICES}")

@@ -26,7 +26,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from omr_gym.backend import NUMPY, new_named
-from omr_gym.validation import is_number
+from omr_gym.validation import (
+    boolean,
+    coordinates,
+    in_range,
+    is_number,
+    positive_float,
+    positive_int,
+    real_array,
+)
 
 __all__ = [
     "Circle",
@@ -41,6 +49,7 @@ __all__ = [
     "TangentOrientation",
     "WaypointPath",
     "random_closed_curve",
+    "waypoint_array",
 ]
 
 #: The built-in paths' names (:mod:`omr_gym.path_spec` builds them from a spec).
@@ -75,12 +84,10 @@ class Orientation(ABC):
 
 
 class ConstantOrientation(Orientation):
-    """theta_d(s) = value (the paper uses 3 pi / 2)."""
+    """theta_d(s) = value in rad, within +-1e6 (the paper uses 3 pi / 2)."""
 
     def __init__(self, value: float = 1.5 * math.pi) -> None:
-        if not math.isfinite(value):
-            raise ValueError(f"orientation value must be finite, got {value!r}")
-        self.value = float(value)
+        self.value = in_range("theta_d", value, "path angle")
 
     def __call__(self, s, phi, kappa, xp=NUMPY):
         """(theta_d, d theta_d / ds) = (the constant, 0)."""
@@ -91,12 +98,10 @@ class ConstantOrientation(Orientation):
 
 
 class TangentOrientation(Orientation):
-    """theta_d(s) = phi_d(s) + offset: the robot faces along the path, turned by ``offset``."""
+    """theta_d(s) = phi_d(s) + offset: the robot faces along the path, turned by ``offset`` rad (within +-1e6)."""
 
     def __init__(self, offset: float = 0.0) -> None:
-        if not math.isfinite(offset):
-            raise ValueError(f"orientation offset must be finite, got {offset!r}")
-        self.offset = float(offset)
+        self.offset = in_range("TangentOrientation offset", offset, "path angle")
 
     def __call__(self, s, phi, kappa, xp=NUMPY):
         """(theta_d, d theta_d / ds) = (phi_d + offset, kappa)."""
@@ -558,16 +563,17 @@ class _ClosedAnalyticPath(Path):
 class FigureEight(_ClosedAnalyticPath):
     """The paper's path (Eq. 14): x = a sin t, y = b sin 2t, a = 1.8 m, b = 1.2 m.
 
-    Length 12.8596 m; it starts at the origin heading up and to the right.
+    Length 12.8596 m; it starts at the origin heading up and to the right.  a and b are path
+    sizes (1e-3 to 1e6 m) with a / b in [0.25, 25]: beyond, the speed |c'(t)| varies so much
+    over the curve that t(s) needs more than 65536 nodes (docs/environment.md, "Ranges").
     """
 
     name = "eight"
 
     def __init__(self, a: float = 1.8, b: float = 1.2, orientation=None) -> None:
         super().__init__(orientation)
-        if not (a > 0 and b > 0 and math.isfinite(a) and math.isfinite(b)):
-            raise ValueError(f"FigureEight needs positive finite a and b, got a={a!r}, b={b!r}")
-        self.a, self.b = float(a), float(b)
+        self.a, self.b = in_range("FigureEight a", a, "path size"), in_range("FigureEight b", b, "path size")
+        in_range("FigureEight a / b", self.a / self.b, "eight a / b")
         self._build_map()
 
     def curve(self, t, xp=NUMPY):
@@ -578,16 +584,17 @@ class FigureEight(_ClosedAnalyticPath):
 
 
 class Circle(Path):
-    """A circle of ``radius`` m about ``center``, counter-clockwise from (cx + r, cy)."""
+    """A circle of ``radius`` m about ``center``, counter-clockwise from (cx + r, cy).
+
+    ``radius`` is a path size (1e-3 to 1e6 m), ``center`` a point within +-1e6 m.
+    """
 
     name = "circle"
 
     def __init__(self, radius: float = 1.0, center=(0.0, 0.0), orientation=None) -> None:
         super().__init__(orientation)
-        if not (math.isfinite(radius) and radius > 0):
-            raise ValueError(f"Circle radius must be positive and finite, got {radius!r}")
-        self.radius = float(radius)
-        self.center = (float(center[0]), float(center[1]))
+        self.radius = in_range("Circle radius", radius, "path size")
+        self.center = _point("Circle center", center)
 
     @property
     def length(self) -> float:
@@ -606,18 +613,20 @@ class Circle(Path):
 
 
 class Line(Path):
-    """A straight open path of ``length`` m from ``start`` with heading ``heading`` rad."""
+    """A straight open path of ``length`` m from ``start`` with heading ``heading`` rad.
+
+    ``length`` is a path size (1e-3 to 1e6 m), ``start`` a point within +-1e6 m, ``heading``
+    within +-1e6 rad.
+    """
 
     name = "line"
     closed = False
 
     def __init__(self, length: float = 10.0, start=(0.0, 0.0), heading: float = 0.0, orientation=None):
         super().__init__(orientation)
-        if not (math.isfinite(length) and length > 0):
-            raise ValueError(f"Line length must be positive and finite, got {length!r}")
-        self._length = float(length)
-        self.start = (float(start[0]), float(start[1]))
-        self.heading = float(heading)
+        self._length = in_range("Line length", length, "path size")
+        self.start = _point("Line start", start)
+        self.heading = in_range("Line heading", heading, "path angle")
 
     @property
     def length(self) -> float:
@@ -641,22 +650,21 @@ class StarCurve(_ClosedAnalyticPath):
     With sum_k |a_k| + |b_k| < 1 the radius stays positive, so the curve is simple and its
     speed sqrt(r^2 + r'^2) never vanishes.  t(s) is built on first use (``length``, ``frame``),
     and :attr:`max_curvature` needs none of it, so a rejected random draw costs little.
+    ``radius`` is a path size (1e-3 to 1e6 m), ``center`` a point within +-1e6 m.
     """
 
     name = "random"
 
     def __init__(self, radius: float, cos_coeffs, sin_coeffs, center=(0.0, 0.0), orientation=None):
         super().__init__(orientation)
-        self.a = np.asarray(cos_coeffs, dtype=float).ravel()
-        self.b = np.asarray(sin_coeffs, dtype=float).ravel()
+        self.a = real_array("StarCurve cos_coeffs", cos_coeffs).ravel()
+        self.b = real_array("StarCurve sin_coeffs", sin_coeffs).ravel()
         if self.a.shape != self.b.shape:
             raise ValueError("StarCurve cos_coeffs and sin_coeffs must have the same length")
-        if not (math.isfinite(radius) and radius > 0):
-            raise ValueError(f"StarCurve radius must be positive and finite, got {radius!r}")
+        self.radius = in_range("StarCurve radius", radius, "path size")
         if np.sum(np.abs(self.a)) + np.sum(np.abs(self.b)) >= 1.0:
             raise ValueError("StarCurve needs sum |a_k| + |b_k| < 1 so that the radius stays positive")
-        self.radius = float(radius)
-        self.center = (float(center[0]), float(center[1]))
+        self.center = _point("StarCurve center", center)
         self._k = np.arange(2, 2 + self.a.size, dtype=float)
         self._weights = self._power_weights()
 
@@ -708,6 +716,18 @@ class StarCurve(_ClosedAnalyticPath):
         return x, y, dx, dy, ddx, ddy
 
 
+def _radius_range(value: Any) -> tuple[float, float]:
+    """(low, high) of random_closed_curve's radius range: two path sizes in m, low <= high."""
+    try:
+        low, high = value
+    except (TypeError, ValueError):
+        raise ValueError(f"radius_range must be two path sizes (low, high) in m, got {value!r}") from None
+    low, high = in_range("radius_range low", low, "path size"), in_range("radius_range high", high, "path size")
+    if low > high:
+        raise ValueError(f"radius_range must have low <= high, got {value!r}")
+    return low, high
+
+
 def random_closed_curve(
     rng: np.random.Generator | int | None = None,
     radius_range: tuple[float, float] = (1.0, 1.6),
@@ -727,9 +747,10 @@ def random_closed_curve(
     Args:
         rng: a Generator or a seed; each attempt takes 8 doubles from it (the radius, the
             2 x ``harmonics`` amplitudes and their scale).
-        radius_range: (low, high) of the uniform mean radius R in m.
-        harmonics: number of harmonics (2, 3, ...).
-        roughness: the largest sum of |amplitudes| (relative to R), below 1.
+        radius_range: (low, high) of the uniform mean radius R in m, both path sizes
+            (1e-3 to 1e6 m).
+        harmonics: number of harmonics (1, 2, ...).
+        roughness: the largest sum of |amplitudes| (relative to R), in [0, 1).
         max_curvature: the curvature bound in 1/m.  The analytic peak decides; within
             1e-5 relative above the bound, the 20001-sample estimate in arc length of
             earlier versions decides, so that a seed draws the same curve as before.
@@ -739,11 +760,16 @@ def random_closed_curve(
         The :class:`StarCurve`, with its t(s) series built.
 
     Raises:
+        ValueError: a parameter out of its range.
         RuntimeError: if 100 draws in a row exceed ``max_curvature``.
     """
+    low, high = _radius_range(radius_range)
+    harmonics = positive_int("harmonics", harmonics)
+    roughness = in_range("roughness", roughness, "random-curve roughness")
+    max_curvature = positive_float("max_curvature", max_curvature)
     rng = np.random.default_rng(rng)
     for _ in range(100):
-        radius = rng.uniform(*radius_range)
+        radius = rng.uniform(low, high)
         amps = rng.uniform(-1.0, 1.0, size=(2, harmonics)) / np.arange(2, 2 + harmonics)
         amps *= roughness * rng.uniform(0.3, 1.0) / np.sum(np.abs(amps))
         curve = StarCurve(radius, amps[0], amps[1], orientation=orientation)
@@ -760,11 +786,12 @@ def random_closed_curve(
 
 
 class WaypointPath(Path):
-    """A path through user waypoints (an N x 2 array in m), smoothed by a cubic spline.
+    """A path through user waypoints (an N x 2 array in m, each coordinate within +-1e6), smoothed by a cubic spline.
 
-    ``smoothing`` is FITPACK's smoothing factor (0 interpolates the points).  With
-    ``closed=True`` the spline is periodic.  The curve and t(s) are B-splines, which CasADi
-    evaluates in MX graphs only (``supports_sx`` is False).
+    ``smoothing`` is FITPACK's smoothing factor in m^2 (0 interpolates the points, at most
+    1e12).  With ``closed=True`` the spline is periodic.  The curve and t(s) are B-splines,
+    which CasADi evaluates in MX graphs only (``supports_sx`` is False).  Booleans and complex
+    numbers are refused as coordinates (docs/environment.md, "Ranges").
     """
 
     name = "waypoints"
@@ -774,20 +801,17 @@ class WaypointPath(Path):
         super().__init__(orientation)
         from scipy.interpolate import BSpline, make_interp_spline, splprep  # SciPy: only waypoint paths need it
 
-        pts = np.asarray(waypoints, dtype=float)
+        pts = waypoint_array(waypoints)
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise ValueError(f"waypoints must be an N x 2 array, got shape {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError("waypoints must be finite")
         keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0.0, axis=1)])
         pts = pts[keep]
         if closed and np.allclose(pts[0], pts[-1]):
             pts = pts[:-1]
         if len(pts) < 4:
             raise ValueError(f"waypoints need at least 4 distinct points, got {len(pts)}")
-        if not (math.isfinite(smoothing) and smoothing >= 0):
-            raise ValueError(f"smoothing must be a non-negative number, got {smoothing!r}")
-        self.closed = bool(closed)
+        smoothing = in_range("smoothing", smoothing, "waypoint smoothing")
+        self.closed = boolean("closed", closed)
         if self.closed:
             pts = np.vstack([pts, pts[:1]])
         tck, _ = splprep(pts.T, s=smoothing, k=3, per=int(self.closed))
@@ -859,3 +883,26 @@ class WaypointPath(Path):
         state = self.__dict__.copy()
         state["_casadi"] = None
         return state
+
+
+def waypoint_array(waypoints: Any) -> np.ndarray:
+    """Waypoints as a float array (m): real numbers, no booleans, each within +-1e6 m.
+
+    The one check of waypoint coordinates: :class:`WaypointPath` and the path grammar
+    (:func:`omr_gym.path_spec.parse_path_spec`) call it.  The shape is the caller's to check.
+
+    Raises:
+        ValueError: One line: booleans, complex numbers, non-numbers, NaN, inf, or a
+            coordinate outside +-1e6 m.
+    """
+    message = "waypoints must be an N x 2 array of numbers (x, y in m: finite and real, no booleans)"
+    return coordinates("waypoints", waypoints, "path coordinate", message)
+
+
+def _point(name: str, value: Any) -> tuple[float, float]:
+    """(x, y) in m from two real numbers within +-1e6 m (a centre, a start)."""
+    message = f"{name} must be two finite real numbers (x, y in m), got {value!r}"
+    p = coordinates(name, value, "path coordinate", message)
+    if p.shape != (2,):
+        raise ValueError(f"{name} must be two numbers (x, y in m), got shape {p.shape}")
+    return float(p[0]), float(p[1])
