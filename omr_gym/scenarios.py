@@ -20,7 +20,7 @@ import numpy as np
 from omr_gym.backend import MATH
 from omr_gym.control_law import pose_from_errors
 from omr_gym.paths import Path, PathFrame
-from omr_gym.validation import finite_float
+from omr_gym.validation import RANGES, coordinates, in_range, real_array
 
 __all__ = [
     "RANDOM_START",
@@ -37,8 +37,9 @@ __all__ = [
 RANDOM_START = {"x_e": 0.4, "y_e": 0.7, "theta_e": math.pi / 2}
 #: The keys ``reset(options=...)`` accepts.
 RESET_OPTIONS = ("scenario", "pose", "s")
-#: Largest |coordinate| of a pose given to reset, in m: far beyond any path, still far from overflow.
-POSE_BOUND = 1e6
+#: Largest |coordinate| of a pose given to reset, in m (and |theta| in rad, |s| in m): far
+#: beyond any path, still far from overflow (``omr_gym.validation.RANGES``).
+POSE_BOUND = RANGES["reset pose x, y"].high
 
 #: A start (x, y, theta, s0) in m, m, rad, m.
 State = tuple[float, float, float, float]
@@ -95,8 +96,8 @@ def check_reset_options(options: dict[str, Any] | None) -> dict[str, Any]:
     """A validated copy of the reset options (``"pose"`` a float tuple, ``"s"`` a float).
 
     Every bad option raises ``ValueError`` here, before a reset changes anything
-    (generator, path or state).  A pose farther than 1e6 m from the origin is refused: it
-    would overflow within a few steps.
+    (generator, path or state).  A pose or s beyond +-1e6 (m, m, rad; m) is refused
+    (docs/environment.md, "Ranges"), and so are booleans and complex numbers.
     """
     if options is not None and not isinstance(options, Mapping):
         raise ValueError(f"reset options must be a dict (keys {RESET_OPTIONS}), got {options!r}")
@@ -105,33 +106,26 @@ def check_reset_options(options: dict[str, Any] | None) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown reset options {sorted(unknown)}; valid keys: {RESET_OPTIONS}")
     scenario = options.get("scenario")
-    if scenario is not None and scenario not in SCENARIOS and scenario != "random":
-        raise ValueError(f"unknown scenario {scenario!r}; valid choices: {[*SCENARIOS, 'random']}")
+    choices = [*SCENARIOS, "random"]
+    if scenario is not None and not (isinstance(scenario, str) and scenario in choices):
+        kind = "" if isinstance(scenario, str) else f" (a scenario is a str, not a {type(scenario).__name__})"
+        raise ValueError(f"unknown scenario {scenario!r}{kind}; valid choices: {choices}")
     if "s" in options:
-        options["s"] = finite_float("s", options["s"])
-        if abs(options["s"]) > POSE_BOUND:
-            raise ValueError(f"options['s'] must lie within +-{POSE_BOUND:g} m, got {options['s']!r}")
+        options["s"] = in_range("s", options["s"], "reset s")
     if "pose" in options:
         options["pose"] = _pose(options["pose"])
     return options
 
 
 def _pose(value: Any) -> tuple[float, float, float]:
+    """(x, y, theta) in m, m, rad: three finite real numbers (no booleans, no complex numbers) in range."""
     message = f"options['pose'] must be three finite numbers (x, y, theta), got {value!r}"
-    try:
-        p = np.asarray(value)
-    except (TypeError, ValueError):
-        raise ValueError(message) from None
-    if p.shape != (3,) or p.dtype == np.bool_ or not np.issubdtype(p.dtype, np.number):
+    p = real_array("options['pose']", value, message)
+    if p.shape != (3,):
         raise ValueError(message)
-    if p.dtype == object or any(isinstance(v, bool | np.bool_) for v in np.asarray(value, dtype=object).ravel()):
-        raise ValueError(message)  # booleans are not coordinates
-    p = p.astype(float)
-    if not np.all(np.isfinite(p)):
-        raise ValueError(message)
-    if np.any(np.abs(p) > POSE_BOUND):
-        raise ValueError(f"options['pose'] must lie within +-{POSE_BOUND:g} (m, m, rad), got {value!r}")
-    return float(p[0]), float(p[1]), float(p[2])
+    x, y = coordinates("options['pose'] x, y", p[:2], "reset pose x, y")
+    theta = in_range("options['pose'] theta", float(p[2]), "reset pose theta")
+    return float(x), float(y), theta
 
 
 def float_frame(path: Path, s: float) -> PathFrame:

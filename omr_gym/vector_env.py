@@ -69,7 +69,7 @@ from omr_gym.paths import Path, PathFrame
 from omr_gym.perturbation import PlantState, measure
 from omr_gym.saturation import saturation_function
 from omr_gym.scenarios import check_arc_length, check_reset_options, initial_state
-from omr_gym.validation import non_negative_int, positive_int
+from omr_gym.validation import boolean_mask, non_negative_int, positive_int
 
 __all__ = ["OMRPathFollowVectorEnv"]
 
@@ -337,7 +337,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
             seed: an int (sub-env i gets ``seed + i``) or one seed per sub-env; re-seeds
                 their generators.
             options: the single env's reset options, applied to every sub-env, plus
-                ``"reset_mask"`` (N bools) to reset only some of them.
+                ``"reset_mask"`` (N booleans, or N of 0 and 1) to reset only some of them.
 
         Returns:
             The observations (N, n) and the infos (the state keys and ``"path"``).
@@ -345,9 +345,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         n = self.num_envs
         options = {} if options is None else dict(options)
         mask = options.pop("reset_mask", None)
-        mask = self._all if mask is None else np.asarray(mask, dtype=bool)
-        if mask.shape != (n,):
-            raise ValueError(f"options['reset_mask'] must have shape ({n},), got {mask.shape}")
+        mask = self._all if mask is None else boolean_mask("options['reset_mask']", mask, n)
         if not self._started and not mask.all():
             raise ValueError("the first reset() must reset every sub-env (no reset_mask)")
         options = check_reset_options(options)
