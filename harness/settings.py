@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path as FsPath
@@ -134,7 +135,10 @@ def _read_points(fname: FsPath) -> Any:
         if fname.suffix.lower() == ".npy":
             return np.load(fname, allow_pickle=False)
         text = fname.read_text()
-        return np.loadtxt(fname, delimiter="," if "," in text else None, ndmin=2, comments="#")
+        with warnings.catch_warnings():
+            # an empty file: NumPy warns and returns an empty array, which load_waypoints names in one line
+            warnings.filterwarnings("ignore", message="loadtxt: input contained no data", category=UserWarning)
+            return np.loadtxt(fname, delimiter="," if "," in text else None, ndmin=2, comments="#")
     except (OSError, ValueError, UnicodeDecodeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise EvaluationError(
@@ -154,10 +158,14 @@ def load_waypoints(filename: str | os.PathLike[str]) -> np.ndarray:
     if not fname.is_file():
         what = "is not a file" if fname.exists() else "does not exist"
         raise EvaluationError(f"waypoint file {str(fname)!r} {what}; valid paths: {CLI_PATH_CHOICES}")
-    raw = _read_points(fname)
-    pts = np.asarray(raw, dtype=float) if np.issubdtype(np.asarray(raw).dtype, np.number) else None
+    raw = np.asarray(_read_points(fname))
+    if raw.size == 0:
+        raise EvaluationError(
+            f"malformed waypoint file {str(fname)!r}: it holds no points; expected N x 2 numbers (x, y in m)"
+        )
+    pts = raw.astype(float) if raw.dtype.kind in "iuf" else None  # booleans and complex numbers are no coordinates
     if pts is None or pts.ndim != 2 or pts.shape[1] != 2:
-        shape = "non-numeric" if pts is None else f"shape {pts.shape}"
+        shape = f"non-numeric ({raw.dtype})" if pts is None else f"shape {pts.shape}"
         raise EvaluationError(
             f"malformed waypoint file {str(fname)!r}: got {shape}; expected N x 2 numbers (x, y in m)"
         )
