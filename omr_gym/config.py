@@ -150,7 +150,7 @@ def make_config(**kwargs: Any) -> EnvConfig:
     q_max = kwargs.pop("q_max", None)
     config = EnvConfig(**{k: v for k, v in kwargs.items() if v is not None or k not in ("robot", "gains")})
     if q_max is not None:
-        config = replace(config, robot=replace(config.robot, q_max=in_range("q_max", q_max)))
+        config = replace(config, robot=replace(config.robot, q_max=in_range("q_max", q_max, "robot.q_max")))
     return config
 
 

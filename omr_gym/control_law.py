@@ -49,7 +49,7 @@ class ControlGains:
 
     def __post_init__(self) -> None:
         for name in ("k1", "k2", "k3", "eps"):
-            object.__setattr__(self, name, in_range(f"ControlGains.{name}", getattr(self, name), name))
+            object.__setattr__(self, name, in_range(f"ControlGains.{name}", getattr(self, name), f"gains.{name}"))
 
 
 def tracking_errors(

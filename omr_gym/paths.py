@@ -564,8 +564,10 @@ class FigureEight(_ClosedAnalyticPath):
     """The paper's path (Eq. 14): x = a sin t, y = b sin 2t, a = 1.8 m, b = 1.2 m.
 
     Length 12.8596 m; it starts at the origin heading up and to the right.  a and b are path
-    sizes (1e-3 to 1e6 m) with a / b in [0.25, 25]: beyond, the speed |c'(t)| varies so much
-    over the curve that t(s) needs more than 65536 nodes (docs/environment.md, "Ranges").
+    sizes (1e-3 to 1e6 m) with a / b in [0.4, 20]: beyond, the speed |c'(t)| varies so much
+    over the curve that the table of t(s) parts from its Fourier series by more than 2e-10 rad
+    (1e-13 at the paper's 1.5) and, further out, the series itself is not resolved within
+    65536 nodes (docs/environment.md, "Ranges").
     """
 
     name = "eight"

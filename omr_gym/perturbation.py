@@ -57,7 +57,7 @@ __all__ = [
 #: Rows of pose noise drawn at once (per reset and whenever used up): 64 steps, 3.2 s.
 NOISE_BLOCK = 64
 #: Largest actuation delay accepted, in steps (1 s at the paper's 0.05 s).
-MAX_DELAY_STEPS = int(RANGES["delay_steps"].high)
+MAX_DELAY_STEPS = int(RANGES["perturbation.delay_steps"].high)
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,9 @@ class Perturbation:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            object.__setattr__(self, f.name, in_range(f"Perturbation.{f.name}", getattr(self, f.name), f.name))
+            object.__setattr__(
+                self, f.name, in_range(f"Perturbation.{f.name}", getattr(self, f.name), f"perturbation.{f.name}")
+            )
 
     @property
     def nominal(self) -> bool:

@@ -31,7 +31,7 @@ class RobotParams:
         wheel_angle: delta, angle of the wheel orientation in the body frame, in rad
             (paper: pi/6, wheels 120 deg apart), in (0, 17 pi/36] (85 deg: at pi/2 wheels 1
             and 2 are parallel and Eq. 4's J is singular).
-        q_max: largest admissible wheel speed |q_i|, in m/s (paper: 0.3), in (0, 100] m/s.
+        q_max: largest admissible wheel speed |q_i|, in m/s (paper: 0.3), in [1e-4, 100] m/s.
 
     The ranges are :data:`omr_gym.validation.RANGES`' (docs/environment.md, "Ranges").
     """
@@ -42,7 +42,7 @@ class RobotParams:
 
     def __post_init__(self) -> None:
         for name in ("wheel_distance", "wheel_angle", "q_max"):
-            object.__setattr__(self, name, in_range(f"RobotParams.{name}", getattr(self, name), name))
+            object.__setattr__(self, name, in_range(f"RobotParams.{name}", getattr(self, name), f"robot.{name}"))
 
     @functools.cached_property
     def _wheel_terms(self) -> tuple[float, float, float]:

@@ -196,22 +196,26 @@ _DEG85 = 17.0 * math.pi / 36.0
 #: Inside them every step is finite (float64), the observation fits float32 and the state
 #: keeps its precision; the derivation is in docs/environment.md, "Ranges".
 RANGES: dict[str, Range] = {
-    "u_max": Range(0.0, 100.0, "m/s", "above any mobile robot; with dt <= 10 s a step moves at most 1 km", True),
-    "u_ref": Range(0.0, 100.0, "m/s", "a speed of the action range, so also at most u_max", True),
+    "u_max": Range(
+        1e-4, 100.0, "m/s", "0.1 mm/s to above any mobile robot; the float32 action box Box(0, u_max) stays a box"
+    ),
+    "u_ref": Range(1e-4, 100.0, "m/s", "as u_max, and at most u_max"),
     "dt": Range(
         1e-6, 10.0, "s", "a 1 MHz to 0.1 Hz loop; from 1e-6 s the motor lag's 1 - exp(-dt / tau) keeps 9 digits"
     ),
-    "Q": Range(0.0, 1e6, "1/m^2 or 1/rad^2", "errors below 1e7 m keep the tracking cost below 2e20"),
+    "Q": Range(0.0, 1e6, "1/m^2 or 1/rad^2", "errors below 1e8 m keep x^T Q x below 2e22"),
     "R": Range(0.0, 1e6, "(s/m)^2", "R (u_R - u_ref)^2 stays below 1e10"),
     "wheel_penalty": Range(0.0, 1e6, "(s/m)^2", "w sum_i (u_R g_i)^2 stays far below the float64 range"),
     "max_distance": Range(
-        0.0, LENGTH_BOUND, "m", "the observation bounds +-2 max_distance are float32 (beyond 3.4e38: inf)", True
+        1e-3, LENGTH_BOUND, "m", "the float32 observation bounds +-2 max_distance stay finite and apart"
     ),
     "priority_share": Range(0.0, 1.0, "", "a share of q_max"),
     "perturbation_scale": Range(0.0, 1e6, "", "a factor on every perturbation field; each scaled field is checked too"),
-    "q_max": Range(0.0, 100.0, "m/s", "a wheel speed, as u_max", True),
-    "wheel_distance": Range(1e-3, 10.0, "m", "a 1 mm to 10 m robot; omega = (q_3 + v) / L_w stays below 2e5 rad/s"),
-    "wheel_angle": Range(
+    "robot.q_max": Range(1e-4, 100.0, "m/s", "a wheel speed, as u_max"),
+    "robot.wheel_distance": Range(
+        1e-3, 10.0, "m", "a 1 mm to 10 m robot; a saturated rotation q_max / L_w stays below 2e5 rad/s"
+    ),
+    "robot.wheel_angle": Range(
         0.0,
         _DEG85,
         "rad",
@@ -219,17 +223,19 @@ RANGES: dict[str, Range] = {
         True,
         shown="(0, 17 pi/36]",
     ),
-    "k1": Range(0.0, 100.0, "1/m", "k_s = k1 x_e + cos sigma stays below 1e9 for errors below 1e7 m", True),
-    "k2": Range(0.0, 1.0, "", "arcsin's domain", True, True),
-    "k3": Range(0.0, 1e3, "1/m", "the orientation term k3 theta_e stays below 3.2e3 rad/m", True),
-    "eps": Range(1e-6, LENGTH_BOUND, "m", "y_e's round-off (1e-9 m at 4e6 m) stays a thousandth of eps"),
-    "delay_steps": Range(0, 20, "steps", "whole sampling periods (1 s at the paper's 0.05 s)", integer=True),
-    "motor_time_constant": Range(0.0, 10.0, "s", "dt / tau >= 1e-7: the lag's factors keep 9 digits"),
-    "slip": Range(0.0, 1.0, "", "a traction factor in (0, 1]", high_open=True),
-    "battery_sag": Range(0.0, 1.0, "", "a positive true wheel limit", high_open=True),
-    "geometry_error": Range(0.0, 0.5, "", "the true wheel distance within [0.5, 1.5] L_w"),
-    "position_noise": Range(0.0, 10.0, "m", "GPS-grade sensing; the measured errors stay below 1e7 m"),
-    "heading_noise": Range(
+    "gains.k1": Range(0.0, 100.0, "1/m", "k_s = k1 x_e + cos sigma stays below 1e10 for errors below 1e8 m", True),
+    "gains.k2": Range(0.0, 1.0, "", "arcsin's domain", True, True),
+    "gains.k3": Range(0.0, 1e3, "1/m", "the orientation term k3 theta_e stays below 3.2e3 rad/m", True),
+    "gains.eps": Range(1e-6, LENGTH_BOUND, "m", "y_e's round-off (4e-9 m at 2e7 m) stays below eps / 250"),
+    "perturbation.delay_steps": Range(
+        0, 20, "steps", "whole sampling periods (1 s at the paper's 0.05 s)", integer=True
+    ),
+    "perturbation.motor_time_constant": Range(0.0, 10.0, "s", "dt / tau >= 1e-7: the lag's factors keep 9 digits"),
+    "perturbation.slip": Range(0.0, 1.0, "", "a traction factor in (0, 1]", high_open=True),
+    "perturbation.battery_sag": Range(0.0, 1.0, "", "a positive true wheel limit", high_open=True),
+    "perturbation.geometry_error": Range(0.0, 0.5, "", "the true wheel distance within [0.5, 1.5] L_w"),
+    "perturbation.position_noise": Range(0.0, 10.0, "m", "GPS-grade sensing; the measured errors stay below 1e8 m"),
+    "perturbation.heading_noise": Range(
         0.0, math.pi, "rad", "beyond pi the measured theta_e is uniform noise (wrapped)", shown="[0, pi]"
     ),
     "path size": Range(
@@ -238,9 +244,12 @@ RANGES: dict[str, Range] = {
     "random-curve roughness": Range(
         0.0, 1.0, "", "the radius R (1 + sum of harmonics) stays positive: the curve is simple", high_open=True
     ),
-    "eight a / b": Range(0.25, 25.0, "", "the arc-length map resolves to 1e-13 rad (beyond: 65536 nodes, a warning)"),
+    "eight a / b": Range(0.4, 20.0, "", "t(s)'s table keeps within 2e-10 rad of its series; beyond, the error grows"),
     "path coordinate": Range(
-        -LENGTH_BOUND, LENGTH_BOUND, "m", "float64 resolves 1.2e-10 m there; every path point lies within 4e6 m"
+        -LENGTH_BOUND,
+        LENGTH_BOUND,
+        "m",
+        "float64 resolves 1.2e-10 m there; a spline through such points reaches ~2e7 m",
     ),
     "path angle": Range(-LENGTH_BOUND, LENGTH_BOUND, "rad", "wrap(theta - theta_d) resolves 2e-10 rad"),
     "waypoint smoothing": Range(0.0, 1e12, "m^2", "FITPACK's bound on the squared residuals: (1e6 m)^2"),
