@@ -27,6 +27,7 @@ import numpy as np
 
 from omr_gym.backend import NUMPY, new_named
 from omr_gym.validation import (
+    RANGES,
     boolean,
     coordinates,
     in_range,
@@ -812,11 +813,18 @@ class WaypointPath(Path):
             pts = pts[:-1]
         if len(pts) < 4:
             raise ValueError(f"waypoints need at least 4 distinct points, got {len(pts)}")
+        _check_polyline(pts)
         smoothing = in_range("smoothing", smoothing, "waypoint smoothing")
         self.closed = boolean("closed", closed)
         if self.closed:
             pts = np.vstack([pts, pts[:1]])
-        tck, _ = splprep(pts.T, s=smoothing, k=3, per=int(self.closed))
+        try:
+            tck, _ = splprep(pts.T, s=smoothing, k=3, per=int(self.closed))
+        except ValueError as exc:  # FITPACK's "Invalid inputs.": chord parameters that round to equal
+            raise ValueError(
+                f"waypoints: FITPACK cannot fit a spline through them ({str(exc).strip() or 'invalid inputs'}); "
+                "drop points that nearly coincide with their neighbours"
+            ) from None
         knots, coeffs, k = tck
         n = len(knots) - k - 1
         self._xy = BSpline(knots, np.stack([c[:n] for c in coeffs], axis=-1), k)
@@ -899,6 +907,21 @@ def waypoint_array(waypoints: Any) -> np.ndarray:
     """
     message = "waypoints must be an N x 2 array of numbers (x, y in m: finite and real, no booleans)"
     return coordinates("waypoints", waypoints, "path coordinate", message)
+
+
+def _check_polyline(pts: np.ndarray) -> None:
+    """Refuse waypoints whose polyline is shorter than the smallest path size (1e-3 m).
+
+    Such a spline's curvature (1 / its size) would go beyond the circle's and the eight's at
+    their smallest, and below 1e-9 m the spline's speed test cannot tell it from a cusp.
+    """
+    low = RANGES["path size"].low
+    length = float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
+    if not length >= low:
+        raise ValueError(
+            f"waypoints must span a polyline of at least {low:g} m (a path size, {RANGES['path size']}), "
+            f"got {length!r} m"
+        )
 
 
 def _point(name: str, value: Any) -> tuple[float, float]:

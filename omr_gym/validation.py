@@ -197,7 +197,7 @@ _DEG85 = 17.0 * math.pi / 36.0
 #: keeps its precision; the derivation is in docs/environment.md, "Ranges".
 RANGES: dict[str, Range] = {
     "u_max": Range(
-        1e-4, 100.0, "m/s", "0.1 mm/s to above any mobile robot; the float32 action box Box(0, u_max) stays a box"
+        1e-4, 100.0, "m/s", "0.1 mm/s to above any mobile robot; with dt <= 10 s a step moves the robot at most 1 km"
     ),
     "u_ref": Range(1e-4, 100.0, "m/s", "as u_max, and at most u_max"),
     "dt": Range(
@@ -205,7 +205,7 @@ RANGES: dict[str, Range] = {
     ),
     "Q": Range(0.0, 1e6, "1/m^2 or 1/rad^2", "errors below 1e8 m keep x^T Q x below 2e22"),
     "R": Range(0.0, 1e6, "(s/m)^2", "R (u_R - u_ref)^2 stays below 1e10"),
-    "wheel_penalty": Range(0.0, 1e6, "(s/m)^2", "w sum_i (u_R g_i)^2 stays far below the float64 range"),
+    "wheel_penalty": Range(0.0, 1e6, "(s/m)^2", "with q = u_R g, g bounded by the law, w sum_i (excess of q_i)^2 stays below 1e41"),
     "max_distance": Range(
         1e-3, LENGTH_BOUND, "m", "the float32 observation bounds +-2 max_distance stay finite and apart"
     ),
@@ -239,7 +239,7 @@ RANGES: dict[str, Range] = {
         0.0, math.pi, "rad", "beyond pi the measured theta_e is uniform noise (wrapped)", shown="[0, pi]"
     ),
     "path size": Range(
-        1e-3, LENGTH_BOUND, "m", "1 mm to 1000 km: a circle of 1e300 m has errors below its coordinates' ulp"
+        1e-3, LENGTH_BOUND, "m", "1 mm to 1000 km: s / L keeps its digits (at 1e300 m the observation is stuck at 0)"
     ),
     "random-curve roughness": Range(
         0.0, 1.0, "", "the radius R (1 + sum of harmonics) stays positive: the curve is simple", high_open=True

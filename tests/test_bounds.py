@@ -196,8 +196,8 @@ def test_inside_the_ranges_every_step_of_both_envs_is_finite(kwargs, spec, data)
     path, theta_d = spec
     try:
         single = OMRPathFollowEnv(path=path, theta_d=theta_d, **kwargs)
-    except ValueError as error:  # a waypoint spline with a cusp: the path refuses it, not a range
-        assume("cusp" not in str(error))
+    except ValueError as error:  # waypoints a spline cannot follow: the path's shape refuses them, not a range
+        assume(not any(why in str(error) for why in ("cusp", "polyline", "FITPACK")))
         raise
     options = data.draw(reset_options_in_range(single.path.closed), label="options")
     steps = data.draw(st.integers(50, 120), label="steps")
@@ -409,6 +409,21 @@ def test_booleans_and_complex_numbers_are_refused_wherever_a_number_is_taken(whe
         warnings.simplefilter("error", np.exceptions.ComplexWarning)  # never a silent cast to real
         with pytest.raises(ValueError) as caught:
             build(value)
+    assert "\n" not in str(caught.value)
+
+
+@pytest.mark.parametrize("spacing", [1e-4, 1e-9, 1e-200])
+def test_waypoints_spanning_less_than_the_smallest_path_size_are_refused_in_one_line(spacing):
+    points = np.array(POINTS) * spacing  # a polyline of about 4 spacing m
+    with pytest.raises(ValueError, match=r"waypoints must span a polyline of at least 0\.001 m") as caught:
+        WaypointPath(points)
+    assert RANGES["path size"].interval in str(caught.value) and "\n" not in str(caught.value)
+    WaypointPath(np.array(POINTS) * 1e-3)  # 4.7 mm: accepted
+
+
+def test_waypoints_that_nearly_coincide_get_a_one_line_message_not_fitpacks():
+    with pytest.raises(ValueError, match="waypoints: FITPACK cannot fit a spline") as caught:
+        WaypointPath([[0.0, 0.0], [1e-200, 0.0], *POINTS[1:], [4.0, 0.6]])
     assert "\n" not in str(caught.value)
 
 
