@@ -205,7 +205,9 @@ RANGES: dict[str, Range] = {
     ),
     "Q": Range(0.0, 1e6, "1/m^2 or 1/rad^2", "errors below 1e8 m keep x^T Q x below 2e22"),
     "R": Range(0.0, 1e6, "(s/m)^2", "R (u_R - u_ref)^2 stays below 1e10"),
-    "wheel_penalty": Range(0.0, 1e6, "(s/m)^2", "with q = u_R g, g bounded by the law, w sum_i (excess of q_i)^2 stays below 1e41"),
+    "wheel_penalty": Range(
+        0.0, 1e6, "(s/m)^2", "with q = u_R g, g bounded by the law, w sum_i (excess of q_i)^2 stays below 1e41"
+    ),
     "max_distance": Range(
         1e-3, LENGTH_BOUND, "m", "the float32 observation bounds +-2 max_distance stay finite and apart"
     ),
