@@ -20,7 +20,7 @@ import numpy as np
 from omr_gym.backend import MATH
 from omr_gym.control_law import pose_from_errors
 from omr_gym.paths import Path, PathFrame
-from omr_gym.validation import RANGES, coordinates, in_range, real_array
+from omr_gym.validation import RANGES, coordinates, finite_float, in_range, real_array
 
 __all__ = [
     "RANDOM_START",
@@ -111,7 +111,8 @@ def check_reset_options(options: dict[str, Any] | None) -> dict[str, Any]:
         kind = "" if isinstance(scenario, str) else f" (a scenario is a str, not a {type(scenario).__name__})"
         raise ValueError(f"unknown scenario {scenario!r}{kind}; valid choices: {choices}")
     if "s" in options:
-        options["s"] = in_range("s", options["s"], "reset s")
+        s = finite_float("s", options["s"])  # "s must be a number", then its range under its option's name
+        options["s"] = in_range("options['s']", s, "reset s")
     if "pose" in options:
         options["pose"] = _pose(options["pose"])
     return options
@@ -123,8 +124,8 @@ def _pose(value: Any) -> tuple[float, float, float]:
     p = real_array("options['pose']", value, message)
     if p.shape != (3,):
         raise ValueError(message)
-    x, y = coordinates("options['pose'] x, y", p[:2], "reset pose x, y")
-    theta = in_range("options['pose'] theta", float(p[2]), "reset pose theta")
+    x, y = coordinates("options['pose']", p[:2], "reset pose x, y")  # the unit says which: m
+    theta = in_range("options['pose']", float(p[2]), "reset pose theta")  # rad
     return float(x), float(y), theta
 
 

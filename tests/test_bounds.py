@@ -297,11 +297,14 @@ CONSTRUCTIONS: dict[str, list[tuple[str, Callable[[Any], Any]]]] = {
     ],
     "waypoint smoothing": [("smoothing", lambda v: WaypointPath(POINTS, smoothing=v))],
     "reset pose x, y": [
-        ("options['pose'] x, y", lambda v: _reset(pose=(v, 0.0, 0.0))),
-        ("options['pose'] x, y", lambda v: _env(path="circle").reset(options={"pose": (0.0, v, 0.0)})),
+        ("options['pose']", lambda v: _reset(pose=(v, 0.0, 0.0))),
+        ("options['pose']", lambda v: _env(path="circle").reset(options={"pose": (0.0, v, 0.0)})),
     ],
-    "reset pose theta": [("options['pose'] theta", lambda v: _reset(pose=(0.0, 0.0, v)))],
-    "reset s": [("s", lambda v: _reset(s=v)), ("s", lambda v: OMRPathFollowVectorEnv().reset(options={"s": v}))],
+    "reset pose theta": [("options['pose']", lambda v: _reset(pose=(0.0, 0.0, v)))],
+    "reset s": [
+        ("options['s']", lambda v: _reset(s=v)),
+        ("options['s']", lambda v: OMRPathFollowVectorEnv().reset(options={"s": v})),
+    ],
 }
 
 OUTSIDE = [
