@@ -197,7 +197,10 @@ _DEG85 = 17.0 * math.pi / 36.0
 #: keeps its precision; the derivation is in docs/environment.md, "Ranges".
 RANGES: dict[str, Range] = {
     "u_max": Range(
-        1e-4, 100.0, "m/s", "0.1 mm/s to above any mobile robot; with dt <= 10 s a step moves the robot at most 1 km"
+        1e-4,
+        100.0,
+        "m/s",
+        "0.1 mm/s to above any mobile robot; with dt <= 10 s u_R moves the robot at most 1 km a step",
     ),
     "u_ref": Range(1e-4, 100.0, "m/s", "as u_max, and at most u_max"),
     "dt": Range(
