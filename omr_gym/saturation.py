@@ -51,10 +51,16 @@ def clip(q: np.ndarray, q_max: float) -> np.ndarray:
     return np.clip(q, -q_max, q_max)
 
 
+#: Floor of scale's max|q_i| (all wheels at rest): q_max / 1e-300 stays finite for every q_max
+#: up to 1e8 m/s, while the smallest normal float, 2^-1022, overflowed from q_max = 4 m/s.
+#: The result is the same: below the floor the factor is min(1, a huge ratio) = 1.
+_PEAK_FLOOR = 1e-300
+
+
 def scale(q: np.ndarray, q_max: float) -> np.ndarray:
     """VS (Algorithm 1): scale all wheels by q_max / max|q_i| when that exceeds q_max."""
     peak = np.max(np.abs(q), axis=-1, keepdims=True)
-    return q * np.minimum(1.0, q_max / np.maximum(peak, np.finfo(float).tiny))
+    return q * np.minimum(1.0, q_max / np.maximum(peak, _PEAK_FLOOR))
 
 
 def priority(q: np.ndarray, q_max: float, robot: RobotParams, share: float) -> np.ndarray:

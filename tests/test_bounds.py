@@ -190,6 +190,7 @@ def run_batched(kwargs, path, theta_d, options, actions) -> None:
         check_finite_info(infos)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # no overflow, not even one that a clip or a min absorbs
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(kwargs=settings_in_range(), spec=paths_in_range(), data=st.data())
 def test_inside_the_ranges_every_step_of_both_envs_is_finite(kwargs, spec, data):
