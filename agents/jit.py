@@ -22,6 +22,9 @@ default).  It runs in its own process group with its temporary files in the buil
 holds the caller's stdout and stderr open; and it never outlives the caller
 (:func:`agents.tied.start_tied`): when the caller ends without stopping it (killed by
 SIGKILL, say, or a worker ended by its pool), the compiler is killed and the folder removed.
+
+:func:`compile_cached` keeps what a process compiled (the MPC's model functions): a later
+agent with the same model reuses it instead of compiling again.
 """
 
 from __future__ import annotations
@@ -32,13 +35,21 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import warnings
 from collections.abc import Sequence
 
 import casadi as ca
 
 from agents.tied import CANNOT_RUN, POSIX, start_tied
 
-__all__ = ["BUILD_PREFIX", "NoCompiler", "compile_function", "compiler_command"]
+__all__ = [
+    "BUILD_PREFIX",
+    "COMPILED_CACHE_SIZE",
+    "NoCompiler",
+    "compile_cached",
+    "compile_function",
+    "compiler_command",
+]
 
 #: The build folder's prefix (in the temporary folder; removed once the library is loaded).
 BUILD_PREFIX = "omr_mpc_jit_"
@@ -48,6 +59,9 @@ OUTPUT_TAIL = 400
 POLL_SECONDS = 0.1
 #: Compiler deaths that are an interrupt, not a failed compilation.
 _INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+#: Compiled functions of this process, by (serialised function, compiler flags): at most this many.
+COMPILED_CACHE_SIZE = 16
+_COMPILED: dict[tuple[str, tuple[str, ...]], ca.Function] = {}
 
 
 class NoCompiler(RuntimeError):
@@ -112,3 +126,39 @@ def _run(command: list[str], directory: str) -> None:
         raise NoCompiler(f"cannot run the C compiler {command[0]!r}: {text}")
     if compiler.proc.returncode != 0:
         raise NoCompiler(f"{shlex.join(command[:1])} exited with status {compiler.proc.returncode}: {text}")
+
+
+def compile_cached(fn: ca.Function, flags: Sequence[str] = ()) -> tuple[ca.Function, bool]:
+    """``fn`` compiled (:func:`compile_function`) once per process, or ``fn`` itself without a compiler.
+
+    The compiled function is kept under ``fn``'s serialisation (its whole expression graph:
+    for the MPC's model, horizon, weights, the path's parameters and the prediction model
+    all enter the key) and the flags, and the next call with the same function reuses it
+    (an evaluation grid builds one agent per episode).  Callers bind their own buffers, so
+    agents sharing a compiled function do not share state.  The least recently used entry
+    goes when :data:`COMPILED_CACHE_SIZE` are kept.
+
+    Only a missing or failing compiler (:class:`NoCompiler`) falls back to CasADi's virtual
+    machine (slower but equivalent), with a warning; an interrupted compilation raises.
+
+    Args:
+        fn: the function.
+        flags: compiler flags (e.g. ``("-O1",)``).
+
+    Returns:
+        (the compiled function, True), or (``fn``, False) when it could not be compiled.
+    """
+    key = (fn.serialize(), tuple(flags))
+    cached = _COMPILED.pop(key, None)
+    if cached is not None:
+        _COMPILED[key] = cached  # now the most recently used
+        return cached, True
+    try:
+        compiled = compile_function(fn, flags)
+    except NoCompiler as exc:
+        warnings.warn(f"MPC model compilation failed, using CasADi's virtual machine: {exc}", stacklevel=3)
+        return fn, False
+    while len(_COMPILED) >= COMPILED_CACHE_SIZE:
+        del _COMPILED[next(iter(_COMPILED))]
+    _COMPILED[key] = compiled
+    return compiled, True

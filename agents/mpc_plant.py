@@ -15,7 +15,7 @@ plant-aware MPC", the design):
 
 The prediction is :func:`omr_gym.dynamics.evaluate_law` and :func:`omr_gym.dynamics.advance`
 with the plant model's :class:`~omr_gym.dynamics.Drive`, evaluated on CasADi symbols and
-unrolled by :func:`agents.mpc.horizon_expressions`: the functions the env runs on floats (one
+unrolled by :func:`agents.mpc_model.horizon_expressions`: the functions the env runs on floats (one
 source of truth).  It applies no saturation: the wheel constraint
 keeps the commanded wheels u_k g(z_k) within the limit the agent believes in, for the
 inputs it chooses (k = d..N-1); the commands in flight were chosen under the same limit for
@@ -36,7 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from agents.mpc import MPCAgent, MPCSettings, Structure, _Model, _problem_for_env, read_state
+from agents.mpc import MPCAgent, read_state
+from agents.mpc_model import NOMINAL, Structure, problem_for_env
+from agents.mpc_settings import MPCSettings
+from agents.sqp import MPCSolver
 from omr_gym.backend import MATH
 from omr_gym.control_law import max_feasible_speed
 from omr_gym.dynamics import Drive, State, advance, evaluate_law
@@ -173,7 +176,7 @@ class PlantMPCAgent(MPCAgent):
         self._structure = self._shape(self._plant, env.unwrapped.config.dt)
         self._queue: deque[float] = deque()
         self._motor: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._plant_models: dict[tuple[int, Structure | None], tuple[Any, _Model]] = {}
+        self._plant_models: dict[tuple[int, Structure | None], tuple[Any, MPCSolver]] = {}
         self._model_key: tuple[int, Structure | None] | None = None
         cfg = env.unwrapped.config
         self._saturation = saturation_function(cfg.saturation, cfg.robot, cfg.priority_share)
@@ -255,15 +258,15 @@ class PlantMPCAgent(MPCAgent):
         self._queue = deque([0.0] * self._plant.delay_steps)  # the robot starts at rest
         self._motor = (0.0, 0.0, 0.0)
 
-    def _use_path(self, path) -> _Model:
+    def _use_path(self, path) -> MPCSolver:
         structure = self._structure
         key = (id(path), structure)
         if path is self._path and self._model is not None and self._model_key == key:
             return self._model
         entry = self._plant_models.get(key)
         if entry is None or entry[0] is not path:
-            problem = _problem_for_env(self._env, self.settings, path)
-            model = _Model(problem, self.settings) if structure is None else _Model(problem, self.settings, structure)
+            problem = problem_for_env(self._env, self.settings, path)
+            model = MPCSolver(problem, self.settings, NOMINAL if structure is None else structure)
             if len(self._plant_models) >= 8:  # path="random" draws a new curve every reset
                 self._plant_models.pop(next(iter(self._plant_models)))
             self._plant_models[key] = (path, model)

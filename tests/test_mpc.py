@@ -1,4 +1,4 @@
-"""The MPC expert (agents/mpc.py): model = simulator, wheel limit kept, Table 1 ordering, failures."""
+"""The MPC expert (agents/mpc.py and its modules): model = simulator, wheel limit kept, Table 1 ordering, failures."""
 
 from __future__ import annotations
 
@@ -310,35 +310,35 @@ def _fresh_agent_commands(seed: int, horizon: int = 6, steps: int = 20) -> tuple
 @pytest.mark.slow
 def test_agents_of_one_process_share_a_compiled_model_and_keep_their_own_state():
     """The second agent with the same model reuses the compiled function; a different model does not."""
-    import agents.mpc as mpc
+    import agents.jit as jit
 
-    mpc._COMPILED.clear()
+    jit._COMPILED.clear()
     runs = []
     for seed in (0, 1):  # two agents, built one after the other
         agent, commands = _fresh_agent_commands(seed)
         runs.append(commands)
         assert agent.model.jit
-    assert len(mpc._COMPILED) == 1
-    shared = next(iter(mpc._COMPILED.values()))
+    assert len(jit._COMPILED) == 1
+    shared = next(iter(jit._COMPILED.values()))
     assert agent.model._model is shared
     for seed, commands in zip((0, 1), runs, strict=True):  # compiled afresh: the same commands
-        mpc._COMPILED.clear()
+        jit._COMPILED.clear()
         assert _fresh_agent_commands(seed)[1] == commands
-    six = next(iter(mpc._COMPILED.values()))
+    six = next(iter(jit._COMPILED.values()))
     other, _ = _fresh_agent_commands(0, horizon=7, steps=1)  # another model: compiled anew
-    assert len(mpc._COMPILED) == 2 and other.model._model is not six
+    assert len(jit._COMPILED) == 2 and other.model._model is not six
 
 
 def test_the_compiled_model_cache_drops_the_least_recently_used(monkeypatch):
-    import agents.mpc as mpc
+    import agents.jit as jit
 
-    monkeypatch.setattr(mpc, "_COMPILED", {})
-    monkeypatch.setattr(mpc, "COMPILED_CACHE_SIZE", 2)
+    monkeypatch.setattr(jit, "_COMPILED", {})
+    monkeypatch.setattr(jit, "COMPILED_CACHE_SIZE", 2)
     x = ca.SX.sym("x")
     functions = {k: ca.Function(f"f{k}", [x], [x * k]) for k in (2, 3, 4)}
 
     def compiled(k):
-        fn, ok = mpc._compile(functions[k], [x], [x * k], ("-O0",))
+        fn, ok = jit.compile_cached(functions[k], ("-O0",))
         assert ok and float(fn(1.5)) == 1.5 * k
         return fn
 
@@ -346,8 +346,8 @@ def test_the_compiled_model_cache_drops_the_least_recently_used(monkeypatch):
     compiled(3)
     assert compiled(2) is two  # a hit: 2 is now the most recently used
     compiled(4)  # evicts 3, not 2
-    assert compiled(2) is two and len(mpc._COMPILED) == 2
-    keys = [key[0] for key in mpc._COMPILED]
+    assert compiled(2) is two and len(jit._COMPILED) == 2
+    keys = [key[0] for key in jit._COMPILED]
     assert functions[3].serialize() not in keys
 
 
