@@ -75,6 +75,7 @@ EXTRA_ROWS = {
     "episode_cost": ("Episode cost", 3),
     "solve_ms_median": ("MPC solve median (ms)", 2),
     "solve_ms_p99": ("MPC solve p99 (ms)", 2),
+    "failures": ("MPC solver failures (steps sent the safe speed)", 1),
 }
 
 

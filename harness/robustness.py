@@ -59,7 +59,15 @@ __all__ = [
 #: The sweep's default scales: 0 to 2 in 9 steps.
 DEFAULT_SCALES = tuple(0.25 * i for i in range(9))
 #: The numbers each cell reports (mean and std over seeds), from the metrics or the agent's stats.
-REPORTED = ("episode_cost", "mse_position", "travel_distance", "saturated_steps", "solve_ms_median", "solve_ms_p99")
+REPORTED = (
+    "episode_cost",
+    "mse_position",
+    "travel_distance",
+    "saturated_steps",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "failures",
+)
 #: The table's reference: this agent (the nominal model) on the same perturbed robot and seeds.
 TABLE_REFERENCE = "MPC15"
 #: The sweep's preferred reference, when the catalogue has it.
@@ -370,8 +378,9 @@ def format_table(doc: dict[str, Any]) -> str:
             f"### {path}, {title}",
             "",
             f"| Agent | Episode cost | Δ cost vs {ref} [95 % CI] | Δ cost % [95 % CI] | MSE position (m²) "
-            "| Travel (m) | Violations (steps) | Solve median (ms) | Solve p99 (ms) | Ended early |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+            "| Travel (m) | Violations (steps) | Solve median (ms) | Solve p99 (ms) | Solver failures (steps) "
+            "| Ended early |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for row in rows:
             diff, rel = _paired(row["paired_vs_reference"]["episode_cost"], 3)
@@ -379,7 +388,8 @@ def format_table(doc: dict[str, Any]) -> str:
                 f"| {row['agent']} | {_mean_std(row, 'episode_cost', 3)} | {diff} | {rel} | "
                 f"{_mean_std(row, 'mse_position', 4)} | {_mean_std(row, 'travel_distance', 3)} | "
                 f"{_mean_std(row, 'saturated_steps', 1)} | {_mean_std(row, 'solve_ms_median', 2)} | "
-                f"{_mean_std(row, 'solve_ms_p99', 2)} | {row['terminated_episodes']}/{row['n']} |"
+                f"{_mean_std(row, 'solve_ms_p99', 2)} | {_mean_std(row, 'failures', 1)} | "
+                f"{row['terminated_episodes']}/{row['n']} |"
             )
         md += ["", f"Paired with {ref} on this robot and these seeds.", ""]
     return "\n".join(md)
