@@ -174,6 +174,7 @@ class MPCAgent:
         self._solve_ms: list[float] = []
         self._solve_cpu_ms: list[float] = []  # CPU time of this thread: without time lost to preemption
         self._iterations: list[int] = []
+        self._exact_hessian_solves = 0
         self._failures = 0
         self._progress_steps = 0
         self._steps = 0
@@ -256,6 +257,7 @@ class MPCAgent:
         self._solve_ms.append(1e3 * (time.perf_counter() - t0))
         self._solve_cpu_ms.append(1e3 * (time.thread_time() - c0))
         self._iterations.append(sol.iterations)
+        self._exact_hessian_solves += sol.exact_hessian
         return sol
 
     def _initial_guess(self, safe: float) -> np.ndarray:
@@ -315,6 +317,8 @@ class MPCAgent:
             the thread's CPU time, which leave out time lost to other processes; NaN before the
             first solve), mean and
             largest SQP iterations, ``failures`` (steps answered with the safe speed),
+            ``exact_hessian_solves`` (solves where Gauss-Newton converged slowly and the SQP
+            took the exact Hessian, :meth:`agents.sqp.MPCSolver.solve`),
             ``progress_bound_steps`` (steps whose input sat on the progress bound: the horizon
             alone would have gone slower, or stopped) and ``steps``.
         """
@@ -332,6 +336,7 @@ class MPCAgent:
             "iterations_mean": float(np.mean(it)) if it.size else nan,
             "iterations_max": float(np.max(it)) if it.size else nan,
             "failures": int(self._failures),
+            "exact_hessian_solves": int(self._exact_hessian_solves),
             "progress_bound_steps": int(self._progress_steps),
             "steps": int(self._steps),
         }

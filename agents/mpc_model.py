@@ -45,6 +45,7 @@ __all__ = [
     "Structure",
     "Symbolic",
     "horizon_expressions",
+    "lagrangian_hessian",
     "problem_for_env",
     "reference_nlp",
     "terminal_residuals",
@@ -150,23 +151,19 @@ class Structure(NamedTuple):
 NOMINAL = Structure()
 
 
-def _stage_function(problem: Problem, structure: Structure, sym: Any) -> ca.Function:
-    """One step of the closed loop on symbols, with its Jacobians: the env's own step.
+def _stage_expressions(problem: Problem, structure: Structure, z: Any, u: Any, c: Any) -> tuple[Any, Any, Any]:
+    """One step of the closed loop at (z, u): errors at z, wheel speeds per unit u_R at z, next z.
 
-    (z, u[, c]) -> (x_e, y_e, theta_e) at z, wheel speeds per unit u_R at z, next z, and
-    d errors / dz, d wheels / dz, d next / dz, d next / du, where c = (c_1, c_2, c_3, L_w)
-    (traction and wheel distance) for a plant-aware model.  No saturation: the wheel
-    constraint keeps the commanded speeds within the limit.
+    ``c`` = (c_1, c_2, c_3, L_w), the traction and wheel distance of a plant-aware model
+    (None for the paper's robot).  No saturation: the wheel constraint keeps the commanded
+    speeds within the limit.
     """
     cfg = problem.config
     xp = casadi_ops()
-    z, u = sym.sym("z", structure.n_state), sym.sym("u")
     state = State(z[0], z[1], z[2], z[3])
     ev: Any = evaluate_law(state, problem.path, cfg, xp)
-    inputs, drive = [z, u], None
+    drive = None
     if structure.plant:
-        c = sym.sym("c", 4)
-        inputs.append(c)
         motor = (z[4], z[5], z[6]) if structure.lag is not None else (0.0, 0.0, 0.0)
         drive = Drive(motor, structure.lag, 1.0, (c[0], c[1], c[2]), c[3])
     moved = advance(state, u, ev.law, cfg, None, drive, xp)
@@ -175,12 +172,56 @@ def _stage_function(problem: Problem, structure: Structure, sym: Any) -> ca.Func
     nxt = [moved.x, moved.y, moved.theta, moved.s]
     if structure.lag is not None:
         nxt += list(moved.motor)
-    z_next = ca.vertcat(*nxt)
+    return e, g, ca.vertcat(*nxt)
+
+
+def _stage_function(problem: Problem, structure: Structure, sym: Any) -> ca.Function:
+    """One step of the closed loop on symbols, with its Jacobians: the env's own step.
+
+    (z, u[, c]) -> (x_e, y_e, theta_e) at z, wheel speeds per unit u_R at z, next z, and
+    d errors / dz, d wheels / dz, d next / dz, d next / du, where c = (c_1, c_2, c_3, L_w)
+    (traction and wheel distance) for a plant-aware model (:func:`_stage_expressions`).
+    """
+    z, u = sym.sym("z", structure.n_state), sym.sym("u")
+    inputs = [z, u]
+    c = None
+    if structure.plant:
+        c = sym.sym("c", 4)
+        inputs.append(c)
+    e, g, z_next = _stage_expressions(problem, structure, z, u, c)
     return ca.Function(
         "omr_stage",
         inputs,
         [e, g, z_next, ca.jacobian(e, z), ca.jacobian(g, z), ca.jacobian(z_next, z), ca.jacobian(z_next, u)],
     )
+
+
+def _stage_hessian_function(problem: Problem, structure: Structure, sym: Any) -> ca.Function:
+    """The second derivatives of one step, for the exact Hessian of the horizon's Lagrangian.
+
+    (w = (z, u)[, c], lambda (3), mu (n_state), a, b) -> (d h / dz, d^2 h / dw^2) of the
+    stage's Hamiltonian
+
+        h = a |sqrt(Q) x(z)|^2 + b V_f(x(z)) + lambda^T u g(z) + mu^T f(z, u)
+
+    (tracking cost if a = 1, terminal cost if b = 1, the wheel rows weighted by their
+    multipliers, the next state weighted by its costate mu).  d h / dz is this step's costate.
+    """
+    nz = structure.n_state
+    w = sym.sym("w", nz + 1)
+    inputs = [w]
+    c = None
+    if structure.plant:
+        c = sym.sym("c", 4)
+        inputs.append(c)
+    lam, mu, a, b = sym.sym("lam", 3), sym.sym("mu", nz), sym.sym("a"), sym.sym("b")
+    e, g, z_next = _stage_expressions(problem, structure, w[0:nz], w[nz], c)
+    sqrt_q = ca.diag(ca.DM(np.sqrt(problem.Q)))
+    tracking = ca.sumsqr(sqrt_q @ e)
+    terminal = ca.sumsqr(ca.vertcat(*terminal_residuals(e[0], e[1], e[2], problem)))
+    h = a * tracking + b * terminal + ca.dot(lam, w[nz] * g) + ca.dot(mu, z_next)
+    hess, grad = ca.hessian(h, w)
+    return ca.Function("omr_stage_hessian", [*inputs, lam, mu, a, b], [grad[0:nz], hess])
 
 
 #: A CasADi symbolic matrix, ``ca.SX`` or ``ca.MX`` (the path decides); Any because the two
@@ -201,6 +242,9 @@ class HorizonExpressions(NamedTuple):
         wheel_jacobian: d wheels / du, dense (3N, N).
         states: z_0..z_N as columns (4, N + 1).
         errors: x_0..x_N as columns (3, N + 1).
+        steps: (z_k, u_k, d (z_k, u_k) / du) of the steps k = d..N, which the inputs reach
+            (for :func:`lagrangian_hessian`).
+        constants: the stage function's constant arguments (the plant's traction and L_w).
     """
 
     u: Symbolic
@@ -211,9 +255,11 @@ class HorizonExpressions(NamedTuple):
     wheel_jacobian: Symbolic
     states: Symbolic
     errors: Symbolic
+    steps: list[tuple[Symbolic, Symbolic, Symbolic]]
+    constants: list[Symbolic]
 
     @classmethod
-    def stack(cls, u: Symbolic, p: Symbolic, *rows: list) -> HorizonExpressions:
+    def stack(cls, u: Symbolic, p: Symbolic, steps: list, constants: list, *rows: list) -> HorizonExpressions:
         """The expressions from the per-step lists a horizon's unrolling builds.
 
         ``rows`` are the lists of residuals, their Jacobians, wheel speeds, their Jacobians
@@ -229,6 +275,8 @@ class HorizonExpressions(NamedTuple):
             ca.densify(ca.vertcat(*jac_wheels)),
             ca.horzcat(*states),
             ca.horzcat(*errors),
+            steps,
+            constants,
         )
 
 
@@ -246,7 +294,8 @@ def horizon_expressions(problem: Problem, sym: Any, structure: Structure = NOMIN
     wheel rows are those of the chosen inputs; the cost has the errors at z_1..z_N and the
     terminal cost.  The per-step Jacobians of one stage function are chained
     (Z_{k+1} = A_k Z_k + B_k e_k^T), so the graph grows linearly in N instead of expanding
-    the path once per input.
+    the path once per input.  The exact Hessian of the Lagrangian comes from a backward pass
+    over the same steps (:func:`lagrangian_hessian`).
 
     Args:
         problem: the NLP's model and weights.
@@ -263,6 +312,7 @@ def horizon_expressions(problem: Problem, sym: Any, structure: Structure = NOMIN
     sqrt_q = ca.diag(ca.DM(np.sqrt(problem.Q)))
     Z = sym.zeros(nz, n)  # d z_k / d u: zero until the first chosen input acts
     res, jac_res, wheels, jac_wheels, states, errors = [], [], [], [], [z], []
+    steps = []  # (z_k, u_k, d (z_k, u_k) / du) of the steps the inputs reach, for the Hessian
     for k in range(N + 1):
         u_k = 0.0 if k == N else (in_flight[k] if k < d else u[k - d])
         e_k, g_k, z_next, de, dg, A, B = stage(z, u_k, *constants)
@@ -274,16 +324,56 @@ def horizon_expressions(problem: Problem, sym: Any, structure: Structure = NOMIN
             t_N, dt_de = terminal(e_k)
             res.append(t_N)
             jac_res.append(dt_de @ (de @ Z))
+            steps.append((z, u_k, ca.vertcat(Z, ca.DM.zeros(1, n))))
             break
         if k >= d:
             unit = ca.DM.zeros(1, n)
             unit[k - d] = 1.0
             wheels.append(u_k * g_k)
             jac_wheels.append(u_k * (dg @ Z) + g_k @ unit)  # d(u_k g(z_k)) / du
+            steps.append((z, u_k, ca.vertcat(Z, unit)))
             Z = A @ Z + B @ unit
         z = z_next
         states.append(z)
-    return HorizonExpressions.stack(u, p, res, jac_res, wheels, jac_wheels, states, errors)
+    return HorizonExpressions.stack(u, p, steps, constants, res, jac_res, wheels, jac_wheels, states, errors)
+
+
+def lagrangian_hessian(
+    problem: Problem, ex: HorizonExpressions, sym: Any, structure: Structure = NOMINAL
+) -> tuple[Symbolic, Symbolic]:
+    """The exact Hessian d^2 / du^2 of the squared residuals plus lam^T wheels, by a backward pass.
+
+    What the Gauss-Newton Hessian 2 J_r^T J_r leaves out is the curvature of the residuals
+    and of the wheel rows.  For a sum of stage terms phi_k(z_k, u_k) along
+    z_{k+1} = f(z_k, u_k), the Hessian with respect to the inputs is
+    sum_k W_k^T (d^2 / dw^2)(phi_k + mu_{k+1}^T f) W_k, with W_k = d (z_k, u_k) / du and the
+    costates mu_k = d phi_k / dz + A_k^T mu_{k+1}, mu_{N+1} = 0
+    (:func:`_stage_hessian_function` gives both derivatives of one step), over the forward
+    pass ``ex.steps`` of :func:`horizon_expressions`.
+
+    Args:
+        problem: the NLP's model and weights.
+        ex: the horizon's expressions (:func:`horizon_expressions` with the same ``sym``
+            and ``structure``).
+        sym: ``ca.SX`` or ``ca.MX``.
+        structure: the model's shape.
+
+    Returns:
+        (lam, H): the symbol of the wheel rows' multipliers (3 (N - d),) and the dense
+        (N - d, N - d) Hessian.
+    """
+    N, d, nz = problem.horizon, structure.delay_steps, structure.n_state
+    n = N - d
+    lam = sym.sym("lam", 3 * n)
+    stage_hessian = _stage_hessian_function(problem, structure, sym)
+    mu = ca.DM.zeros(nz, 1)
+    hessian = sym.zeros(n, n)
+    for k in range(N, d - 1, -1):
+        z_k, u_k, W = ex.steps[k - d]
+        lam_k = lam[3 * (k - d) : 3 * (k - d) + 3] if k < N else ca.DM.zeros(3, 1)
+        mu, M = stage_hessian(ca.vertcat(z_k, u_k), *ex.constants, lam_k, mu, float(k > 0), float(k == N))
+        hessian += W.T @ M @ W
+    return lam, ca.densify(hessian)
 
 
 def reference_nlp(problem_or_env, horizon: int | None = None, sym=ca.MX, terminal_weight: float = 1.0) -> dict:

@@ -55,7 +55,7 @@ class MPCSettings:
     solver: str = "sqp"
     tol: float = 1e-9
     feasibility_tol: float = 1e-9
-    max_iter: int = 50
+    max_iter: int = 100
     jit: bool = True
     jit_flags: tuple[str, ...] = ("-O1",)
     solver_options: dict = field(default_factory=dict)
