@@ -11,6 +11,9 @@
     called through CasADi's buffer interface (no conversion per call) and the function is
     compiled with the system C compiler when ``jit`` is set (:func:`agents.jit.compile_cached`).
     Steps are globalised by an l1 merit line search; it stops when a full step is below ``tol``.
+    Where Gauss-Newton converges slowly (large residuals, as on circles of a few cm radius),
+    the QP takes the exact Hessian of the Lagrangian, convexified on the active constraints
+    (:meth:`MPCSolver._solve_exact_qp`), and a full step is extended while the merit falls.
 ``"ipopt"``, ``"sqpmethod"``
     CasADi's ``nlpsol`` on the same NLP written plainly in MX (:func:`agents.mpc_model.reference_nlp`;
     a reference and a fallback for machines without a C compiler; much slower).
