@@ -19,6 +19,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepRetu
 
 from omr_gym.guard import guard_speed
 from omr_gym.info import INFO_KEYS, STATE_KEYS
+from omr_gym.observation import action_from_speed, speed_from_action
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
 __all__ = ["SB3VecEnv", "SB3WheelLimitGuard", "sub_env", "vec_indices"]
@@ -202,10 +203,12 @@ class SB3WheelLimitGuard(VecEnvWrapper):
         return self.venv.reset()
 
     def step_async(self, actions: np.ndarray) -> None:
-        """Clip the actions to the action box, then apply the guard."""
+        """Clip the actions to the action box, then apply the guard (to u_R, under either action scale)."""
+        cfg = self._batched.config
         limit = self._batched.max_feasible_speed.reshape(-1, 1)
-        clipped = np.clip(np.asarray(actions, dtype=float).reshape(-1, 1), 0.0, self._batched.config.u_max)
-        self.venv.step_async(guard_speed(clipped, limit))
+        low, high = action_from_speed(cfg, 0.0), action_from_speed(cfg, cfg.u_max)  # the action box
+        clipped = np.clip(np.asarray(actions, dtype=float).reshape(-1, 1), low, high)
+        self.venv.step_async(action_from_speed(cfg, guard_speed(speed_from_action(cfg, clipped), limit)))
 
     def step_wait(self) -> VecEnvStepReturn:
         """Step the wrapped env."""
