@@ -64,6 +64,10 @@ def test_env_library_and_batched_env_import_neither_torch_nor_agents():
     assert result.returncode == 0, result.stderr
 
 
-def test_the_sb3_adapter_is_where_sb3_is_imported():
-    importers = [p.name for p in modules("omr_gym") if "stable_baselines3" in imported_top_levels(p)]
-    assert importers == ["sb3.py"]
+def test_the_sb3_adapter_and_the_recipes_are_where_sb3_is_imported():
+    importers = [
+        p.relative_to(ROOT / "omr_gym").as_posix()
+        for p in modules("omr_gym")
+        if "stable_baselines3" in imported_top_levels(p)
+    ]
+    assert sorted(importers) == ["hyperparams/recipes.py", "sb3.py"]

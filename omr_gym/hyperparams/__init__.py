@@ -1,20 +1,16 @@
 """rl-zoo3 hyperparameter files for ``OMRPathFollow-v0``, shipped with the package.
 
-One file per algorithm, named as rl-zoo3 names them (``ppo.yml``, ``sac.yml``, ``td3.yml``);
-:func:`recipe` gives a file's path for ``--conf-file``.
+One file per recipe, named as rl-zoo3 names them (``ppo.yml``, ``sac.yml``, ``td3.yml``, and
+any other ``<algo>[_<variant>].yml`` beside them): :func:`recipe` gives a file's path for
+rl-zoo3's ``--conf-file``; :func:`sb3` reads the same file into what Stable-Baselines3 takes
+without rl-zoo3 (the model's keyword arguments, the budget, the training env: a
+:class:`Recipe`).  docs/tuning.md describes the recipes.
+
+Importing this package loads neither PyYAML, torch nor SB3: :func:`sb3` imports them.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+from omr_gym.hyperparams.recipes import ALGORITHMS, Recipe, entry, recipe, recipe_names, sb3
 
-__all__ = ["recipe"]
-
-
-def recipe(algo: str) -> Path:
-    """The path of the shipped rl-zoo3 hyperparameter file for ``algo`` (``"ppo"``, ``"sac"``, ``"td3"``)."""
-    path = Path(__file__).with_name(f"{algo.lower()}.yml")
-    if not path.is_file():
-        shipped = sorted(p.stem for p in Path(__file__).parent.glob("*.yml"))
-        raise ValueError(f"no shipped recipe for {algo!r}; shipped: {', '.join(shipped) or 'none'}")
-    return path
+__all__ = ["ALGORITHMS", "Recipe", "entry", "recipe", "recipe_names", "sb3"]
