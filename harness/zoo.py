@@ -12,6 +12,11 @@ the command, not the recipe's, and would build the default env).  ``train`` and 
 are passed through the same way, so ``--gym-packages`` becomes optional there.
 ``python -m harness.zoo`` with no arguments prints this help.
 
+rl-zoo3's ``enjoy`` builds the env with ``render_mode="human"`` and renders every step unless
+given ``--no-render``; on a machine without a display each frame is still drawn off-screen
+(about 70 ms a frame: minutes for 1200 steps).  ``python -m harness.zoo enjoy`` adds
+``--no-render`` where there is no display (``DISPLAY`` / ``WAYLAND_DISPLAY`` unset).
+
 ``--env omr_gym:OMRPathFollow-v0`` (Gymnasium's "module:id" form, which ``gym.make``
 accepts) fails in rl-zoo3: its ``train`` looks the id up in ``gym.envs.registry`` as given,
 before anything imports ``omr_gym``, and the registry's key is ``OMRPathFollow-v0``; the
@@ -48,6 +53,7 @@ from pathlib import Path
 from typing import Any
 
 from omr_gym import ENV_ID
+from omr_gym.render import _display_available
 
 __all__ = [
     "ENTRY_POINTS",
@@ -71,23 +77,18 @@ def recipe_hyperparams(algo: str) -> dict[str, Any]:
     """The shipped recipe of ``algo`` for ``OMRPathFollow-v0``, as the YAML file holds it.
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        algo: ``"ppo"``, ``"sac"`` or ``"td3"`` (any of :func:`omr_gym.hyperparams.recipe_names`).
 
     Returns:
-        The hyperparameters (strings such as ``policy_kwargs`` not yet evaluated).
+        The hyperparameters (strings such as ``policy_kwargs`` not yet evaluated;
+        :func:`omr_gym.hyperparams.sb3` evaluates them as rl-zoo3 does).
 
     Raises:
         ValueError: No recipe for ``algo``, or one without an ``OMRPathFollow-v0`` entry.
     """
-    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+    from omr_gym.hyperparams import entry
 
-    from omr_gym.hyperparams import recipe
-
-    path = recipe(algo)
-    recipes = yaml.safe_load(path.read_text())
-    if not isinstance(recipes, dict) or ENV_ID not in recipes:
-        raise ValueError(f"{path} has no {ENV_ID} entry")
-    return dict(recipes[ENV_ID])
+    return entry(algo)
 
 
 def eval_env_kwargs_args(algo: str) -> list[str]:
@@ -104,10 +105,12 @@ def eval_env_kwargs_args(algo: str) -> list[str]:
 
 
 def _conf_env_kwargs(conf_file: str) -> dict[str, Any]:
-    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+    from omr_gym.hyperparams import entry
 
-    recipes = yaml.safe_load(Path(conf_file).read_text()) or {}
-    return dict((recipes.get(ENV_ID) or {}).get("env_kwargs") or {})
+    try:
+        return dict(entry(Path(conf_file)).get("env_kwargs") or {})
+    except ValueError:  # no such file or no OMRPathFollow-v0 entry: rl-zoo3 says so itself
+        return {}
 
 
 def untrained_model(
@@ -205,7 +208,7 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
         FileNotFoundError: No model there.
         ValueError: Observation normalisation, or a model that does not fit the env.
     """
-    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+    import yaml  # PyYAML: only rl-zoo3's files are YAML
 
     from agents.loading import OBSERVATION_SIZES
     from agents.policy import PolicyAgent
@@ -250,7 +253,7 @@ def _option(args: Sequence[str], names: tuple[str, ...], default: str) -> str:
 
 def _saved_env_kwargs_args(args: Sequence[str]) -> list[str]:
     """``--env-kwargs`` from the run's saved config: rl-zoo3's record_video reads only the command's."""
-    import yaml  # PyYAML: the zoo extra; only rl-zoo3's files are YAML
+    import yaml  # PyYAML: only rl-zoo3's files are YAML
 
     try:
         run = run_directory(
@@ -296,6 +299,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 break
     if command == "record-video" and "--env-kwargs" not in rest:
         rest = [*rest, *_saved_env_kwargs_args(rest)]
+    if command == "enjoy" and "--no-render" not in rest and not _display_available():
+        # rl-zoo3's enjoy makes the env with render_mode="human" and renders every step: with no
+        # display each frame is drawn off-screen for nothing (about 70 ms a frame here).
+        print("harness.zoo enjoy: no display, adding --no-render", file=sys.stderr)
+        rest = [*rest, "--no-render"]
     sys.argv = [module, *rest]
     runpy.run_module(module, run_name="__main__", alter_sys=True)
     return 0
