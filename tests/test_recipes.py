@@ -213,7 +213,7 @@ def test_other_env_wrappers_wrap_each_gym_env(tmp_path):
     env = ours.make_env(seed=0).venv
     assert isinstance(env, DummyVecEnv) and env.num_envs == ours.n_envs
     assert isinstance(env.envs[0], WheelLimitGuard) and isinstance(env.envs[0].env, gym.wrappers.ClipAction)
-    with pytest.raises(ValueError, match="^batched=True: env_wrapper ClipAction has no batched equivalent"):
+    with pytest.raises(ValueError, match=r"^batched=True: env_wrapper ClipAction has no batched equivalent"):
         ours.make_env(batched=True)
     with pytest.raises(ValueError, match="batched must be True or False"):
         ours.make_env(batched="yes")

@@ -305,6 +305,7 @@ class LinearDecay:
         self.initial = float(initial)
 
     def __call__(self, progress_remaining: float) -> float:
+        """The value at ``progress_remaining`` (1 at the start of training, 0 at the end)."""
         return progress_remaining * self.initial
 
     def __repr__(self) -> str:
