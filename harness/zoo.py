@@ -77,7 +77,7 @@ def recipe_hyperparams(algo: str) -> dict[str, Any]:
     """The shipped recipe of ``algo`` for ``OMRPathFollow-v0``, as the YAML file holds it.
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"`` (any of :func:`omr_gym.hyperparams.recipe_names`).
+        algo: ``"ppo"``, ``"sac"`` or ``"td3"`` (any of :func:`omr_gym.hyperparams.recipes`).
 
     Returns:
         The hyperparameters (strings such as ``policy_kwargs`` not yet evaluated;

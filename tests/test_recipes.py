@@ -21,7 +21,7 @@ import pytest
 
 from omr_gym import ENV_ID
 from omr_gym.guard import WheelLimitGuard
-from omr_gym.hyperparams import recipe, recipe_names, sb3
+from omr_gym.hyperparams import algorithm, recipe, recipes, sb3
 
 ROOT = Path(__file__).resolve().parents[1]
 PROGRESS = (1.0, 0.75, 0.5, 0.1, 0.0)
@@ -73,7 +73,7 @@ def _guard_recipe(tmp_path: Path, **extra) -> Path:
 def test_importing_the_recipes_loads_neither_yaml_torch_nor_sb3():
     code = (
         "import sys, omr_gym.hyperparams as h\n"
-        "assert h.recipe_names() and h.recipe('ppo').is_file()\n"
+        "assert h.recipes() and h.recipe('ppo').is_file()\n"
         "heavy = [m for m in ('yaml', 'torch', 'stable_baselines3') if m in sys.modules]\n"
         "assert not heavy, heavy\n"
     )
@@ -82,10 +82,10 @@ def test_importing_the_recipes_loads_neither_yaml_torch_nor_sb3():
 
 
 def test_every_shipped_algorithm_has_a_recipe():
-    assert {"ppo", "sac", "td3"} <= set(recipe_names())
+    assert {"ppo", "sac", "td3"} <= set(recipes())
 
 
-@pytest.mark.parametrize("name", recipe_names())
+@pytest.mark.parametrize("name", recipes())
 def test_sb3_reads_each_recipe_as_rl_zoo3_does(name, tmp_path):
     ours = sb3(name)
     zoo = _zoo_read(recipe(name), ours.algo, tmp_path)
@@ -115,7 +115,7 @@ def test_the_ppo_recipe_decays_its_learning_rate_to_zero_and_names_real_classes(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", recipe_names())
+@pytest.mark.parametrize("name", recipes())
 def test_the_model_sb3_builds_is_rl_zoo3s_model(name, tmp_path):
     """Same seed, same recipe: the same network weights, settings and normalisation as rl_zoo3.train's."""
     pytest.importorskip("rl_zoo3", reason="the zoo extra is not installed (pip install -e .[zoo])")
@@ -206,6 +206,30 @@ def test_a_recipe_with_wheel_limit_guard_trains_within_the_limit(tmp_path):
             limits = np.array([i["max_feasible_speed"] for i in infos])
 
 
+def test_a_wrapper_with_keyword_arguments_is_read_as_rl_zoo3_reads_it(tmp_path):
+    """rl-zoo3's list-of-{name: kwargs} form (a guard with a penalty on what it removed)."""
+    file = _guard_recipe(tmp_path, env_wrapper=[{"omr_gym.guard.WheelLimitGuard": {"penalty": 0.02}}])
+    ours = sb3(file, algo="ppo")
+    assert ours.env_wrappers == ((WheelLimitGuard, {"penalty": 0.02}),)
+    # The batched SB3 guard takes no arguments: the DummyVecEnv construction is the one that fits.
+    with pytest.raises(ValueError, match=r"^batched=True: env_wrapper WheelLimitGuard has no batched equivalent"):
+        ours.make_env(batched=True)
+    # A plain name, as a one-element list, and the first word of the file's name as the algorithm.
+    plain = _guard_recipe(tmp_path)
+    assert (
+        sb3(plain).env_wrappers
+        == sb3(_guard_recipe(tmp_path, env_wrapper=["omr_gym.guard.WheelLimitGuard"])).env_wrappers
+    )
+    assert sb3(plain).algo == "ppo" and algorithm(plain) == "ppo"
+
+
+def test_algorithm_is_the_recipe_names_first_word():
+    assert [algorithm(name) for name in ("ppo", "sac", "td3")] == ["ppo", "sac", "td3"]
+    assert all(algorithm(name) == sb3(name).algo for name in recipes())
+    with pytest.raises(ValueError, match="no shipped recipe for 'a2c_x'"):
+        algorithm("a2c_x")
+
+
 def test_other_env_wrappers_wrap_each_gym_env(tmp_path):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -220,7 +244,7 @@ def test_other_env_wrappers_wrap_each_gym_env(tmp_path):
 
 
 def test_unknown_recipes_and_bad_values_raise_one_line_value_errors(tmp_path):
-    shipped = ", ".join(recipe_names())
+    shipped = ", ".join(recipes())
     with pytest.raises(ValueError, match=f"^no shipped recipe for 'a2c'; shipped: {shipped}$"):
         sb3("a2c")
     with pytest.raises(ValueError, match="algo 'ppo2'; valid choices: a2c, ddpg, dqn, ppo, sac, td3"):

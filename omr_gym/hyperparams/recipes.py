@@ -49,7 +49,7 @@ from typing import Any
 from omr_gym import ENV_ID
 from omr_gym.validation import boolean, positive_int
 
-__all__ = ["ALGORITHMS", "LinearDecay", "Recipe", "entry", "recipe", "recipe_names", "sb3"]
+__all__ = ["ALGORITHMS", "LinearDecay", "Recipe", "algorithm", "entry", "recipe", "recipes", "sb3"]
 
 #: rl-zoo3's algorithm names that Stable-Baselines3 itself provides, with their class names.
 ALGORITHMS: dict[str, str] = {"a2c": "A2C", "ddpg": "DDPG", "dqn": "DQN", "ppo": "PPO", "sac": "SAC", "td3": "TD3"}
@@ -66,7 +66,7 @@ NOISE_TYPES: dict[str, str] = {"normal": "NormalActionNoise", "ornstein-uhlenbec
 Wrapper = tuple[Any, dict[str, Any]]
 
 
-def recipe_names() -> list[str]:
+def recipes() -> list[str]:
     """The names of the shipped recipes (their file names without ``.yml``), sorted."""
     return sorted(p.stem for p in Path(__file__).parent.glob("*.yml"))
 
@@ -75,7 +75,7 @@ def recipe(algo: str) -> Path:
     """The path of the shipped rl-zoo3 hyperparameter file ``algo`` (``"ppo"``, ``"sac"``, ``"td3"``, ...).
 
     Args:
-        algo: A recipe name, one of :func:`recipe_names` (case-insensitive).
+        algo: A recipe name, one of :func:`recipes` (case-insensitive).
 
     Returns:
         The YAML file, for rl-zoo3's ``--conf-file``.
@@ -85,7 +85,7 @@ def recipe(algo: str) -> Path:
     """
     path = Path(__file__).with_name(f"{str(algo).lower()}.yml")
     if not path.is_file():
-        raise ValueError(f"no shipped recipe for {algo!r}; shipped: {', '.join(recipe_names()) or 'none'}")
+        raise ValueError(f"no shipped recipe for {algo!r}; shipped: {', '.join(recipes()) or 'none'}")
     return path
 
 
@@ -97,15 +97,31 @@ def _recipe_file(name: str | os.PathLike[str]) -> Path:
             raise ValueError(f"recipe file {str(path)!r} does not exist")
         return path
     if not isinstance(name, str):
-        raise ValueError(f"recipe must be a recipe name ({', '.join(recipe_names())}) or a YAML file, got {name!r}")
+        raise ValueError(f"recipe must be a recipe name ({', '.join(recipes())}) or a YAML file, got {name!r}")
     return recipe(name)
+
+
+def algorithm(name: str | os.PathLike[str]) -> str:
+    """The algorithm a recipe trains, rl-zoo3's ``--algo``: its name up to the first ``_``.
+
+    Args:
+        name: A shipped recipe's name (:func:`recipes`: ``"ppo"``, ``"ppo_guarded"``, ...) or
+            the path of an rl-zoo3 YAML file named so.
+
+    Returns:
+        A key of :data:`ALGORITHMS` (``"ppo"``, ``"sac"``, ``"td3"``, ...).
+
+    Raises:
+        ValueError: No such recipe, or a name whose first word is no algorithm.
+    """
+    return _algorithm(_recipe_file(name).stem, explicit=False)
 
 
 def entry(name: str | os.PathLike[str]) -> dict[str, Any]:
     """A recipe's ``OMRPathFollow-v0`` entry as the YAML file holds it (nothing evaluated).
 
     Args:
-        name: A shipped recipe's name (:func:`recipe_names`) or the path of an rl-zoo3 YAML file.
+        name: A shipped recipe's name (:func:`recipes`) or the path of an rl-zoo3 YAML file.
 
     Returns:
         The hyperparameters, a new dict (strings such as ``policy_kwargs`` not yet evaluated).
@@ -116,10 +132,10 @@ def entry(name: str | os.PathLike[str]) -> dict[str, Any]:
     import yaml  # PyYAML: only the recipe files are YAML
 
     path = _recipe_file(name)
-    recipes = yaml.safe_load(path.read_text())
-    if not isinstance(recipes, dict) or not isinstance(recipes.get(ENV_ID), dict):
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict) or not isinstance(data.get(ENV_ID), dict):
         raise ValueError(f"recipe file {str(path)!r} has no {ENV_ID} entry")
-    return dict(recipes[ENV_ID])
+    return dict(data[ENV_ID])
 
 
 @dataclass(frozen=True)
@@ -225,7 +241,7 @@ def sb3(name: str | os.PathLike[str], algo: str | None = None) -> Recipe:
     """A recipe read for Stable-Baselines3, as rl-zoo3 reads it (the module docstring says how).
 
     Args:
-        name: A shipped recipe's name, one of :func:`recipe_names` (``"ppo"``, ``"sac"``,
+        name: A shipped recipe's name, one of :func:`recipes` (``"ppo"``, ``"sac"``,
             ``"td3"``, ...), or the path of an rl-zoo3 YAML file with an ``OMRPathFollow-v0``
             entry.
         algo: rl-zoo3's ``--algo`` (a key of :data:`ALGORITHMS`); default the name's first
