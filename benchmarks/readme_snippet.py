@@ -17,7 +17,8 @@ wheel limit): the ratio of mean episode costs to MPC15's (``harness.baselines.ra
 MPC15's costs cached by ``harness.baselines.cached_mpc_reference``, computed once when the
 cache is missing), the share of steps that commanded a wheel over q_max (the env clips
 those wheels) and the episodes that left the path.  Wall times: the snippet (its training),
-the scoring, the MPC reference when it had to be computed, and the total.  docs/benchmarks.md
+the scoring, the MPC reference when it had to be computed, and the total; the snippet's CPU
+time too (one thread: about its wall time on an idle machine) and the load average.  docs/benchmarks.md
 ("The README's training snippet") has the figures and the machine.
 """
 
@@ -115,12 +116,12 @@ def main(argv: list[str] | None = None) -> int:
         else:
             folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="readme-snippet-")))
         print(f"running README.md's snippet in {folder}:\n{code}", flush=True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         namespace = run_snippet(code, folder)
-        training = time.perf_counter() - t0
+        training, cpu = time.perf_counter() - t0, time.process_time() - c0
     load_after = os.getloadavg()
     print(
-        f"snippet (training): {training:.0f} s wall; load average (1, 5, 15 min) before "
+        f"snippet (training): {training:.0f} s wall, {cpu:.0f} s CPU; load average (1, 5, 15 min) before "
         f"{', '.join(f'{x:.1f}' for x in load_before)}, after {', '.join(f'{x:.1f}' for x in load_after)}",
         flush=True,
     )
