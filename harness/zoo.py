@@ -14,7 +14,7 @@ are passed through the same way, so ``--gym-packages`` becomes optional there.
 
 rl-zoo3's ``enjoy`` builds the env with ``render_mode="human"`` and renders every step unless
 given ``--no-render``; on a machine without a display each frame is still drawn off-screen
-(about 70 ms a frame: minutes for 1200 steps).  ``python -m harness.zoo enjoy`` adds
+(minutes for 1200 steps).  ``python -m harness.zoo enjoy`` adds
 ``--no-render`` where there is no display (``DISPLAY`` / ``WAYLAND_DISPLAY`` unset).
 
 ``--env omr_gym:OMRPathFollow-v0`` (Gymnasium's "module:id" form, which ``gym.make``
@@ -301,7 +301,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rest = [*rest, *_saved_env_kwargs_args(rest)]
     if command == "enjoy" and "--no-render" not in rest and not _display_available():
         # rl-zoo3's enjoy makes the env with render_mode="human" and renders every step: with no
-        # display each frame is drawn off-screen for nothing (about 70 ms a frame here).
+        # display each frame is drawn off-screen for nothing (minutes for 1200 steps here).
         print("harness.zoo enjoy: no display, adding --no-render", file=sys.stderr)
         rest = [*rest, "--no-render"]
     sys.argv = [module, *rest]
