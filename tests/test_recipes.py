@@ -9,7 +9,6 @@ it as printed).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib.util
 import subprocess
 import sys
@@ -281,18 +280,24 @@ def _readme_benchmark():
 @pytest.mark.slow
 def test_the_readme_snippet_runs_as_printed_on_a_short_budget(tmp_path, monkeypatch):
     """The README's block, exec'd as the benchmark execs it, with the budget cut to one PPO rollout."""
-    import omr_gym.hyperparams
+    from stable_baselines3 import PPO
 
     bench = _readme_benchmark()
     code = bench.snippet()
     assert "sb3(" in code and ".learn(" in code
-    real = omr_gym.hyperparams.sb3
-    monkeypatch.setattr(
-        omr_gym.hyperparams, "sb3", lambda *a, **k: dataclasses.replace(real(*a, **k), n_timesteps=2048)
-    )
+    budgets = []
+    real = PPO.learn
+
+    def one_rollout(self, total_timesteps, *args, **kwargs):  # the code as printed, a shorter budget
+        budgets.append(total_timesteps)
+        return real(self, self.n_steps * self.n_envs, *args, **kwargs)
+
+    monkeypatch.setattr(PPO, "learn", one_rollout)
     namespace = bench.run_snippet(code, tmp_path)
-    model = namespace["model"]
-    assert model.num_timesteps == 2048
+    model, recipe = namespace["model"], namespace["recipe"]
+    assert len(budgets) == 1 and budgets[0] > 0
+    assert isinstance(model, PPO) and model.num_timesteps == recipe.model_kwargs["n_steps"] * recipe.n_envs
+    assert model.get_vec_normalize_env() is not None  # the recipe's reward normalisation
     assert list(tmp_path.glob("*.zip")), "the snippet saves its model"
 
 
