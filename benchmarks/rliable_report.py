@@ -1,7 +1,7 @@
 """The baselines' held-out results as the field reports them: IQM and 95 % CIs over seeds (rliable).
 
     python benchmarks/rliable_report.py                                # runs/baselines/results.json
-    python benchmarks/rliable_report.py --results R.json --mpc M.json --figure profiles.png
+    python benchmarks/rliable_report.py --results R.json --mpc M.json --figure profiles.png --algos ppo,sac
 
 Reads a results file of ``benchmarks/baselines.py`` (a list of runs: ``algo``, ``seed``,
 ``steps``, ``recipe``, and the evaluations: the raw network's, ``raw`` for a run rated behind
@@ -133,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         default=",".join(RECORDS),
         help=f"the evaluations to report, comma-separated: {', '.join(RECORDS)} (the network, behind the guard)",
     )
+    parser.add_argument("--algos", default="", help="only these algorithms (the runs' algo), comma-separated")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
     parser.add_argument(
         "--figure", type=Path, default=None, help="the performance profiles' PNG (default: beside --results)"
@@ -154,6 +155,13 @@ def main(argv: list[str] | None = None) -> int:
     rows, reference = loaded
     if not isinstance(rows, list) or not isinstance(reference, dict) or "held_out" not in reference:
         parser.error("--results must hold a list of runs and --mpc MPC15's held-out costs (benchmarks/baselines.py)")
+    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    if algos:
+        present = sorted({str(row.get("algo")) for row in rows if isinstance(row, dict)})
+        unknown = [a for a in algos if a not in present]
+        if unknown:
+            parser.error(f"--algos {','.join(unknown)}: not in {args.results}; valid choices: {', '.join(present)}")
+        rows = [row for row in rows if row.get("algo") in algos]
     figure = args.figure if args.figure is not None else args.results.with_name("rliable_profiles.png")
     try:
         text = report(rows, reference, records, args.reps, figure)

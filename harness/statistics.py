@@ -230,7 +230,7 @@ def plot_profiles(
     from rliable import plot_utils  # rliable: the stats extra
 
     path = Path(path)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(10, 4.5))
     plot_utils.plot_performance_profiles(
         dict(curves),
         np.asarray(taus, dtype=float),
@@ -242,7 +242,7 @@ def plot_profiles(
         ticklabelsize="medium",
     )
     ax.axvline(1.0, color="0.5", linewidth=0.8, linestyle="--")
-    ax.legend(loc="lower right", fontsize="medium")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize="small", frameon=False)  # beside the curves
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

@@ -159,6 +159,14 @@ def test_the_report_groups_seeds_prints_the_iqm_and_counts_and_writes_the_figure
     assert lines["ppo_guarded, guarded"].split(" | ")[1].startswith(f"{_direct_iqm(ratios[1:2]):.3f} [")
     assert "Seeds: ppo 3, ppo_guarded 1, constant u_ref 1. Episodes per seed: 12" in out.stdout
     assert (results.parent / "rliable_profiles.png").is_file()
+    only = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "rliable_report.py"), "--results", str(results), "--reps", "10",
+         "--algos", "ppo_guarded", "--records", "guarded"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+    assert only.returncode == 0, only.stderr
+    names = [line.split(" | ")[0].lstrip("| ") for line in only.stdout.splitlines() if line.startswith("| ")]
+    assert names == ["algorithm, evaluation", "ppo_guarded, guarded", "constant u_ref"]
 
 
 def test_the_report_refuses_bad_input_with_exit_2(tmp_path):
@@ -168,6 +176,7 @@ def test_the_report_refuses_bad_input_with_exit_2(tmp_path):
         (["--results", str(tmp_path / "none.json")], "--results"),
         (["--results", str(results), "--records", "best"], "--records 'best'; valid choices: raw, guarded"),
         (["--results", str(results), "--reps", "0"], "--reps must be a positive integer"),
+        (["--results", str(results), "--algos", "td3"], "--algos td3: not in"),
     ):
         out = subprocess.run([sys.executable, script, *args], capture_output=True, text=True, timeout=120)
         assert out.returncode == 2 and message in out.stderr, (args, out.stderr)
