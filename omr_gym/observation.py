@@ -31,6 +31,8 @@ KAPPA_BOUND = 20.0
 FEASIBLE_RATIO_BOUND = 5.0
 #: The variants with the extended values.
 _EXTENDED = (Observation.EXTENDED, Observation.EXTENDED_HISTORY)
+#: The observation's dtype as an object: passed by position, the quickest ``np.array`` call.
+_FLOAT32 = np.dtype(np.float32)
 
 
 def observation_space(config: EnvConfig) -> spaces.Box:
@@ -118,9 +120,12 @@ def observe(
         if len(obs) != len(low) or len(low) != len(high):
             raise ValueError(f"{len(obs)} observation values for bounds of length {len(low)} and {len(high)}")
         # min(max(o, lo), hi) written out: the same floats (NaN passes through) without the
-        # builtin calls, and zip's strict check done once above.
-        clipped = [h if h < (m := lo if lo > o else o) else m for o, lo, h in zip(obs, low, high, strict=False)]
-        return np.array(clipped, np.float32)
+        # builtin calls; zip's strict check done once above (its keyword costs more than the
+        # clip of three values, and a loop less than a comprehension's function call).
+        clipped = []
+        for o, lo, h in zip(obs, low, high):  # noqa: B905 (lengths checked above)
+            clipped.append(h if h < (m := lo if lo > o else o) else m)
+        return np.array(clipped, _FLOAT32)
     values = xp.stack(obs)
     if history is not None and np.shape(history)[-1]:
         values = np.concatenate([values, history], axis=-1)
