@@ -104,9 +104,14 @@ class Drive(NamedTuple):
     wheel_distance: Value
 
 
+#: Full traction on every wheel (the paper's robot): one shared object, which
+#: :func:`drive_wheels` recognises to skip multiplying by 1.0 (x * 1.0 is x, bit for bit).
+FULL_TRACTION: Triple = (1.0, 1.0, 1.0)
+
+
 def ideal_drive(robot: RobotParams) -> Drive:
     """The paper's robot: the full wheel limit, no motor lag, traction 1 and the nominal L_w."""
-    return Drive((0.0, 0.0, 0.0), None, 1.0, (1.0, 1.0, 1.0), robot.wheel_distance)
+    return Drive((0.0, 0.0, 0.0), None, 1.0, FULL_TRACTION, robot.wheel_distance)
 
 
 class Advance(NamedTuple):
@@ -248,8 +253,12 @@ def drive_wheels(
         motor = mean = applied
     else:
         motor, mean = motor_response(drive.motor, applied, *drive.lag)
-    t1, t2, t3 = drive.traction
-    effective = (t1 * mean[0], t2 * mean[1], t3 * mean[2])
+    traction = drive.traction
+    if traction is FULL_TRACTION:  # the identity: the ground speeds are the wheel speeds
+        effective = mean
+    else:
+        t1, t2, t3 = traction
+        effective = (t1 * mean[0], t2 * mean[1], t3 * mean[2])
     return commanded, applied, motor, effective, body_from_wheels(*effective, robot, drive.wheel_distance)
 
 
