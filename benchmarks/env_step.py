@@ -4,8 +4,9 @@
 
 Each repeat times ``--steps`` steps of each env back to back (interleaved, so both see the
 same machine load); the figures are medians over repeats and the ratio is the median of the
-per-repeat ratios.  The project's floor: the paper preset runs at least half as many steps
-per second as Pendulum-v1 (ratio >= 0.5).
+per-repeat ratios.  The project's floor: the paper preset (the nominal robot) runs at least
+as many steps per second as Pendulum-v1 (ratio >= 1.0).  The perturbed step
+(``perturbation="realistic"``) is timed beside it, for its cost; it has no floor.
 """
 
 from __future__ import annotations
@@ -42,6 +43,10 @@ def main() -> None:
         "OMRPathFollow-v0 (paper preset, clip)": (gym.make("OMRPathFollow-v0"), np.array([0.2], dtype=np.float32)),
         "OMRPathFollow-v0 (scale)": (
             gym.make("OMRPathFollow-v0", saturation="scale"),
+            np.array([0.2], dtype=np.float32),
+        ),
+        "OMRPathFollow-v0 (realistic perturbation)": (
+            gym.make("OMRPathFollow-v0", perturbation="realistic"),
             np.array([0.2], dtype=np.float32),
         ),
     }

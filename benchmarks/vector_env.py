@@ -6,7 +6,7 @@ Both run the paper preset (figure eight, clip saturation) with the same random a
 [0, 0.4] m/s, interleaved in each repeat so that both see the same machine load.  An
 env-step is one sub-env advancing one sampling period, so a batched step of N envs counts N.
 Figures are medians over repeats; the ratio is the median of the per-repeat ratios.
-Floor: ratio >= 30 at N = 256.
+Floor: ratio >= 60 at N = 256 (aim: 100).
 """
 
 from __future__ import annotations
