@@ -14,7 +14,7 @@ from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import max_feasible_speed, tracking_errors
 from omr_gym.cost import StageCost, over_limit, stage_cost
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
-from omr_gym.info import TRUTH_KEY, state_info, step_info
+from omr_gym.info import TRUTH_KEY, TRUTH_NAMES, state_info, step_info
 from omr_gym.observation import action_space, observation_space, observe, speed_from_action
 from omr_gym.paths import Path
 from omr_gym.perturbation import PlantState, measure
@@ -149,6 +149,10 @@ class OMRPathFollowEnv(gym.Env):
         self._plant = None if cfg.plant.nominal else PlantState(cfg.plant, cfg.robot, cfg.dt, 1)
         self._history = cfg.observation is Observation.EXTENDED_HISTORY and self._plant is not None
         self._drive = ideal_drive(cfg.robot)  # the episode's wheels; a perturbed robot's are drawn at reset
+        # The paper's robot's info["truth"] in its key order, with its constant fields filled in
+        # once (each step copies it and fills in the rest).
+        self._truth_template = dict.fromkeys(TRUTH_NAMES)
+        self._truth_template.update(q_max=cfg.robot.q_max, wheel_distance=self._drive.wheel_distance)
         self._state: State | None = None  # the true (x, y, theta, s), float64
         self._measured: State | None = None  # what the robot measures (the true state when nominal)
         self._ev: LawEvaluation | None = None  # the law at the measured state: what the robot computes
@@ -276,18 +280,15 @@ class OMRPathFollowEnv(gym.Env):
             else:
                 applied = motor = effective = info["wheel_speeds_applied"]
                 body, saturated = info["body_velocity"], info["saturated"]
-            info[TRUTH_KEY] = {
-                "pose": info["pose"],
-                "tracking_errors": info["tracking_errors"],
-                "q_max": self.config.robot.q_max,
-                "wheel_distance": drive.wheel_distance,
-                "traction": _FULL_TRACTION.copy(),
-                "wheel_speeds_applied": applied,
-                "wheel_speeds_motor": motor,
-                "wheel_speeds_effective": effective,
-                "body_velocity": body,
-                "saturated": saturated,
-            }
+            info[TRUTH_KEY] = truth = self._truth_template.copy()
+            truth["pose"] = info["pose"]
+            truth["tracking_errors"] = info["tracking_errors"]
+            truth["traction"] = _FULL_TRACTION.copy()
+            truth["wheel_speeds_applied"] = applied
+            truth["wheel_speeds_motor"] = motor
+            truth["wheel_speeds_effective"] = effective
+            truth["body_velocity"] = body
+            truth["saturated"] = saturated
             return info
         state, tev = self._state, self._true_ev
         assert state is not None and tev is not None
