@@ -1,4 +1,4 @@
-"""What a policy zip must hold, checked before a model is built, and the loaders of PPO, SAC and TD3.
+"""What a policy zip must hold, checked before a model is built, and the loaders of its algorithms.
 
 :func:`inspect_zip` reads a zip's SB3 ``data`` member and its ``omr_gym.json``
 (:mod:`agents.model_files`) and refuses, with one ``ValueError`` naming the mismatch, an
@@ -13,6 +13,7 @@ model, for :func:`agents.policy.save_policy`.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import warnings
@@ -34,10 +35,12 @@ from omr_gym.validation import boolean, is_number, positive_float
 
 __all__ = [
     "ALGORITHMS",
+    "CONTRIB_EXTRA",
     "DEFAULT_U_MAX",
     "HISTORY",
     "OBSERVATION_SIZES",
     "Algorithm",
+    "UnrecordedDesignError",
     "ZipCheck",
     "action_scale_of",
     "algorithm_of_model",
@@ -69,28 +72,23 @@ DEFAULT_U_MAX = PAPER.u_max
 
 # --------------------------------------------------------------------------- algorithms
 
-
-def _load_ppo(zip_path: Path) -> Any:
-    from stable_baselines3 import PPO  # torch/SB3: only loading a model needs them
-
-    return PPO.load(str(zip_path), device="cpu")
-
-
-def _load_sac(zip_path: Path) -> Any:
-    from stable_baselines3 import SAC  # torch/SB3: only loading a model needs them
-
-    return SAC.load(str(zip_path), device="cpu", custom_objects=_INFERENCE_ONLY)
-
-
-def _load_td3(zip_path: Path) -> Any:
-    from stable_baselines3 import TD3  # torch/SB3: only loading a model needs them
-
-    return TD3.load(str(zip_path), device="cpu", custom_objects=_INFERENCE_ONLY)
-
-
 #: What an off-policy zip is loaded with: its schedules are not needed to act (and may be
 #: closures of the library that trained it, as rl-zoo3's are).
 _INFERENCE_ONLY = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0}
+#: How to install sb3-contrib, for the messages that need it.
+CONTRIB_EXTRA = "pip install 'omr-gym[contrib]'"
+
+
+def _loader(package: str, name: str, inference_only: bool) -> Callable[[Path], Any]:
+    """Zip path -> ``package.name.load(zip, device="cpu")`` (the package imported then)."""
+
+    def load(zip_path: Path) -> Any:
+        import importlib  # torch/SB3: only loading a model needs them
+
+        cls = getattr(importlib.import_module(package), name)
+        return cls.load(str(zip_path), device="cpu", **({"custom_objects": _INFERENCE_ONLY} if inference_only else {}))
+
+    return load
 
 
 @dataclass(frozen=True)
@@ -100,29 +98,59 @@ class Algorithm:
     Attributes:
         load: Zip path -> the model on the CPU.
         layers: Model -> NumPy layers of the deterministic action (before the clip to the
-            action space), for :func:`agents.mlp.forward`.
+            action space), for :func:`agents.mlp.forward`; None: the library's own
+            ``model.predict(obs, deterministic=True)`` acts (a network the NumPy copy does
+            not hold: batch renormalisation, an LSTM).
         reference: (model, observations (B, n)) -> the library's own deterministic actions
-            (B, 1), which the NumPy layers must reproduce.
+            (B, 1), which the NumPy layers must reproduce (unused without ``layers``).
         squashed: The layers end in tanh and their output a in [-1, 1] maps affinely onto the
             action space, low + (a + 1) (high - low) / 2, as SB3 does for SAC and TD3; else
             the output is the action itself, clipped to the space (PPO).
+        recurrent: The policy keeps a state across an episode's steps (``RecurrentPPO``'s
+            LSTM): ``predict`` is given the state and the episode start.
+        package: The package that holds the algorithm (``stable_baselines3`` or ``sb3_contrib``).
     """
 
     load: Callable[[Path], Any]
-    layers: Callable[[Any], list[Layer]]
-    reference: Callable[[Any, Any], Any]
+    layers: Callable[[Any], list[Layer]] | None
+    reference: Callable[[Any, Any], Any] | None = None
     squashed: bool = False
+    recurrent: bool = False
+    package: str = "stable_baselines3"
 
 
-#: The algorithms :class:`agents.policy.PolicyAgent` runs, by SB3 class name.
+def _on_policy(package: str, name: str) -> Algorithm:
+    """An ``ActorCriticPolicy`` algorithm (PPO, A2C, TRPO): the mean action is the MLP's output."""
+    return Algorithm(_loader(package, name, False), ppo_layers, ppo_reference, package=package)
+
+
+def _off_policy(package: str, name: str, layers: Callable[[Any], list[Layer]]) -> Algorithm:
+    """A tanh-squashed actor (SAC, TQC, TD3, DDPG)."""
+    return Algorithm(_loader(package, name, True), layers, squashed_reference, squashed=True, package=package)
+
+
+def _library(package: str, name: str, recurrent: bool = False) -> Algorithm:
+    """An algorithm whose policy acts through the library's ``predict``."""
+    return Algorithm(_loader(package, name, True), None, recurrent=recurrent, package=package)
+
+
+#: The algorithms :class:`agents.policy.PolicyAgent` runs, by SB3 class name: Stable-Baselines3's
+#: continuous-action ones and sb3-contrib's (when that package is installed).
 ALGORITHMS: dict[str, Algorithm] = {
-    "PPO": Algorithm(load=_load_ppo, layers=ppo_layers, reference=ppo_reference),
-    "SAC": Algorithm(load=_load_sac, layers=sac_layers, reference=squashed_reference, squashed=True),
-    "TD3": Algorithm(load=_load_td3, layers=td3_layers, reference=squashed_reference, squashed=True),
+    "PPO": _on_policy("stable_baselines3", "PPO"),
+    "A2C": _on_policy("stable_baselines3", "A2C"),
+    "SAC": _off_policy("stable_baselines3", "SAC", sac_layers),
+    "TD3": _off_policy("stable_baselines3", "TD3", td3_layers),
+    "DDPG": _off_policy("stable_baselines3", "DDPG", td3_layers),
+    "TRPO": _on_policy("sb3_contrib", "TRPO"),
+    "TQC": _off_policy("sb3_contrib", "TQC", sac_layers),
+    "CrossQ": _library("sb3_contrib", "CrossQ"),  # batch renormalisation in the actor
+    "ARS": _library("sb3_contrib", "ARS"),
+    "RecurrentPPO": _library("sb3_contrib", "RecurrentPPO", recurrent=True),
 }
 
 #: Algorithms told apart by their policy's module (``stable_baselines3.sac.policies``, ...).
-_POLICY_PACKAGES = {"recurrent": "RecurrentPPO", "maskable": "MaskablePPO"}
+_POLICY_PACKAGES = {"recurrent": "RecurrentPPO", "maskable": "MaskablePPO", "crossq": "CrossQ", "qrdqn": "QRDQN"}
 
 
 def _algorithm_of_data(raw: Mapping[str, Any]) -> str:
@@ -153,9 +181,14 @@ def algorithm_of_model(model: Any) -> Algorithm:
 
 def _check_algorithm(name: str) -> Algorithm:
     if name not in ALGORITHMS:
-        supported = ", ".join(sorted(ALGORITHMS))
+        supported = ", ".join(sorted(ALGORITHMS, key=str.upper))
         raise ValueError(f"unsupported algorithm {name}: PolicyAgent supports {supported}")
-    return ALGORITHMS[name]
+    algorithm = ALGORITHMS[name]
+    if algorithm.package != "stable_baselines3" and importlib.util.find_spec(algorithm.package) is None:
+        raise ValueError(
+            f"{name} is an algorithm of sb3-contrib, which is not installed; install it with {CONTRIB_EXTRA}"
+        )
+    return algorithm
 
 
 # --------------------------------------------------------------------------- spaces
@@ -339,14 +372,11 @@ def model_stamp(model: Any, metadata: Mapping[str, Any], observation: str) -> di
 
 
 def _resolve_observation(explicit: Any, metadata: Mapping[str, Any] | None, size: int) -> str:
-    """The observation variant: passed, else the metadata's (else the size's), checked against the size."""
-    if explicit is None and metadata is None:
-        raise ValueError(
-            f"no {METADATA_NAME} (a plain SB3 save, such as a CheckpointCallback checkpoint), so "
-            f"its observation variant and guard are not recorded; its observation space has {size} values: load it "
-            f"with PolicyAgent.load(path, observation={variant_of_size(size)!r}) (add guard=True for the wheel-limit "
-            f"guard; it is off by default)"
-        )
+    """The observation variant: passed, else the metadata's, else the size's; checked against the size.
+
+    A zip without metadata (a plain ``model.save()``) says its variant only through its
+    observation space: 3 values are ``"errors"``, 10 ``"extended"``, more ``"extended+history"``.
+    """
     if explicit is not None:
         variant, source = observation_variant(explicit), "observation="
     elif metadata is not None and metadata.get("observation") is not None:
@@ -362,6 +392,18 @@ def _resolve_observation(explicit: Any, metadata: Mapping[str, Any] | None, size
             f"observation space has {size}: pass observation={variant_of_size(size)!r}"
         )
     return variant
+
+
+class UnrecordedDesignError(ValueError):
+    """A history policy's zip whose size fits two readings and records neither (pass ``design_context``).
+
+    Attributes:
+        size: The number of values the policy observes.
+    """
+
+    def __init__(self, message: str, size: int) -> None:
+        super().__init__(message)
+        self.size = size
 
 
 def _check_history_metadata(metadata: Mapping[str, Any], variant: str, size: int) -> None:
@@ -440,10 +482,11 @@ def inspect_zip(
         and "history_length" not in recorded
         and size - _EXTENDED_SIZE - DESIGN_SIZE >= 1
     ):
-        raise ValueError(
+        raise UnrecordedDesignError(
             f"its {size} observation values fit 'extended+history' with {size - _EXTENDED_SIZE} commands, or with "
             f"{size - _EXTENDED_SIZE - DESIGN_SIZE} commands and the {DESIGN_SIZE} design constants, and the zip "
-            "records neither history_length nor design_context: pass design_context=False or design_context=True"
+            "records neither history_length nor design_context: pass design_context=False or design_context=True",
+            size,
         )
     if metadata is not None:
         _check_history_metadata(metadata, variant, size)
@@ -454,13 +497,16 @@ def inspect_zip(
     return ZipCheck(algorithm, variant, use_guard, metadata, limit, size)
 
 
-def history_spec(zip_path: str | Path) -> tuple[int, bool]:
+def history_spec(zip_path: str | Path, observation: Any = None, design_context: Any = None) -> tuple[int, bool]:
     """D and the design flag of a zip's policy, read as :meth:`agents.policy.PolicyAgent.load` reads them.
 
     Nothing is built (no torch model): a harness can make the env before loading the agent.
 
     Args:
         zip_path: The SB3 zip.
+        observation: The variant, or None for the metadata's (else the observation space's).
+        design_context: Whether a history policy also observes the design constants, or None
+            for the metadata's.
 
     Returns:
         ``(history_length, design_context)``; ``(0, False)`` for the other variants.
@@ -470,7 +516,7 @@ def history_spec(zip_path: str | Path) -> tuple[int, bool]:
     """
     path = Path(zip_path)
     try:
-        checked = inspect_zip(path)
+        checked = inspect_zip(path, observation, design_context=design_context)
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from e
     if checked.observation != HISTORY:

@@ -25,15 +25,22 @@ refuses, with one ``ValueError`` naming the mismatch, an algorithm it cannot run
 :data:`agents.loading.ALGORITHMS`), an observation space that is not a 1-D Box of 3 (``"errors"``), 10
 (``"extended"``) or 10 + D (``"extended+history"``, 1 <= D <= 20, D the metadata's
 ``history_length`` when it records one; 13 + D with ``design_context``) values, and an action space that is not
-``Box(0, u_max, (1,))``.  A plain
-SB3 zip (a ``CheckpointCallback`` checkpoint) has no ``omr_gym.json``; load it with
-``PolicyAgent.load(path, observation=...)``.  The zip cannot record observation
-normalisation (``VecNormalize``): a policy trained behind it acts on other inputs.
+``Box(0, u_max, (1,))`` or ``Box(-1, 1, (1,))``.  A plain SB3 zip (``model.save()``, a
+``CheckpointCallback`` checkpoint) has no ``omr_gym.json``: its variant is read off its
+observation space (3 values ``"errors"``, 10 ``"extended"``, more ``"extended+history"``; pass
+``observation=`` to say it), its action scale off its action space, and its guard is off.
+The zip cannot record observation normalisation (``VecNormalize``): a policy trained behind
+it acts on other inputs.
 
-Acting is deterministic: the Gaussian policy's mean action, clipped to [0, u_max].  The
-forward pass runs in NumPy on weights copied out of the torch policy (the same MLP; they
-agree to float32 round-off, checked when the agent is built), because a torch call costs
-far more than the network itself for one observation.
+The algorithms are Stable-Baselines3's PPO, A2C, SAC, TD3 and DDPG and, with sb3-contrib
+installed, TRPO, TQC, CrossQ, ARS and RecurrentPPO (:data:`agents.loading.ALGORITHMS`).
+Acting is deterministic: the Gaussian policy's mean action, clipped to [0, u_max].  For the
+MLP policies (all but CrossQ, ARS and RecurrentPPO) the forward pass runs in NumPy on weights
+copied out of the torch policy (the same MLP; they agree to float32 round-off, checked when
+the agent is built), because a torch call costs far more than the network itself for one
+observation; the others act through the library's ``model.predict``.  A recurrent policy
+(RecurrentPPO) carries its LSTM state from one :meth:`PolicyAgent.act` to the next and starts
+afresh at :meth:`PolicyAgent.reset` (the rollout calls it at every episode start).
 
 The guard (on by default when the model's metadata says so) is
 :func:`omr_gym.guard.guard_speed`: u_R = min(action, (1 - GUARD_MARGIN) x the largest
@@ -211,13 +218,20 @@ class PolicyAgent:
         self._squashed = algorithm.squashed
         self._low = float(model.action_space.low[0])
         self._high = float(model.action_space.high[0])
-        self._layers = algorithm.layers(model)
+        self.recurrent = algorithm.recurrent
+        self._state: Any = None  # a recurrent policy's state in the episode (None: its start)
+        self._layers = algorithm.layers(model) if algorithm.layers is not None else None
         self._check_layers(algorithm)
 
     def _check_layers(self, algorithm: Algorithm) -> None:
-        """The NumPy layers are finite and reproduce the library's deterministic action."""
+        """The weights are finite, and the NumPy layers reproduce the library's deterministic action."""
+        if self._layers is None:
+            if not all(bool(p.isfinite().all()) for p in self.model.policy.parameters()):
+                raise ValueError("the policy's weights are not all finite")
+            return
         if not all(np.all(np.isfinite(w)) and np.all(np.isfinite(b)) for w, b, _ in self._layers):
             raise ValueError("the policy's weights are not all finite")
+        assert algorithm.reference is not None, "an algorithm with NumPy layers has a reference"
         space = self.model.observation_space  # probe the whole box the env observes
         low, high = np.maximum(space.low, -10.0), np.minimum(space.high, 10.0)
         probe = np.random.default_rng(0).uniform(low, high, (8, self._n_obs))
@@ -239,7 +253,7 @@ class PolicyAgent:
         env: Any = None,
         design_context: bool | None = None,
     ) -> PolicyAgent:
-        """Load an SB3 zip saved by :func:`save_policy`, or a plain SB3 save with ``observation=``.
+        """Load an SB3 zip saved by :func:`save_policy`, or a plain SB3 save.
 
         The zip's algorithm and spaces are checked before the model is built.
 
@@ -247,7 +261,7 @@ class PolicyAgent:
             zip_path: The zip.
             guard: Apply the wheel-limit guard; None takes the metadata's choice (off for a plain zip).
             observation: ``"errors"``, ``"extended"`` or ``"extended+history"``; None takes the
-                metadata's (required for a plain zip, whose variant is not recorded).
+                metadata's, else (a plain zip) the one its observation space's size gives.
             u_max: The env's u_max in m/s; None takes the metadata's, else :data:`DEFAULT_U_MAX`.
             env: If given, :meth:`check_env` checks the policy against it.
             design_context: Whether an ``"extended+history"`` policy also observes the design
@@ -375,10 +389,13 @@ class PolicyAgent:
             )
 
     def reset(self) -> None:
-        """Nothing to reset: the policy has no memory (the history is the env's observation)."""
+        """Start an episode: a recurrent policy's state goes back to the start's (others have no memory)."""
+        self._state = None
 
     def action(self, observation: np.ndarray) -> float:
         """The deterministic action, clipped to the action space, without the guard.
+
+        A recurrent policy's call is a step of its episode: its state moves on.
 
         Args:
             observation: One observation of shape (n,), finite real numbers.
@@ -390,13 +407,27 @@ class PolicyAgent:
             ValueError: A wrong shape, a non-finite, boolean or non-numeric entry.
         """
         obs = self._check_observation(observation)
-        out = float(forward(self._layers, obs)[0])
-        if self._squashed:  # tanh's [-1, 1] onto the action space, as SB3's unscale_action
-            out = self._low + 0.5 * (out + 1.0) * (self._high - self._low)
+        if self._layers is None:
+            out = self._predict(obs)
+        else:
+            out = float(forward(self._layers, obs)[0])
+            if self._squashed:  # tanh's [-1, 1] onto the action space, as SB3's unscale_action
+                out = self._low + 0.5 * (out + 1.0) * (self._high - self._low)
         action = min(max(out, self._low), self._high)
         if self.action_scale == "unit":
             action = (action + 1.0) * (0.5 * self.u_max)
         return min(max(action, self.u_min), self.u_max)
+
+    def _predict(self, obs: np.ndarray) -> float:
+        """The library's deterministic action; a recurrent policy carries its state to the next call."""
+        if not self.recurrent:
+            action, _ = self.model.predict(obs.astype(np.float32), deterministic=True)
+            return float(np.asarray(action).reshape(-1)[0])
+        start = np.array([self._state is None])
+        action, self._state = self.model.predict(
+            obs.astype(np.float32), state=self._state, episode_start=start, deterministic=True
+        )
+        return float(np.asarray(action).reshape(-1)[0])
 
     def act(self, observation: np.ndarray, info: Mapping[str, Any]) -> float:
         """u_R in m/s for the env's observation and info, through the guard if it is on.

@@ -47,7 +47,7 @@ def _ppo(env, **policy_kwargs):
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory):
     """Tiny models of this env and of others, saved with and without metadata."""
-    from stable_baselines3 import A2C, SAC
+    from stable_baselines3 import A2C, DQN, SAC
 
     folder = tmp_path_factory.mktemp("models")
     omr = gym.make("OMRPathFollow-v0", observation="extended")
@@ -61,6 +61,7 @@ def saved(tmp_path_factory):
     for name, model in {
         "sac": sac,
         "cartpole": _ppo(gym.make("CartPole-v1")),
+        "dqn": DQN("MlpPolicy", gym.make("CartPole-v1"), policy_kwargs=tiny(), buffer_size=100, device="cpu"),
         "errors": _ppo(gym.make("OMRPathFollow-v0")),
     }.items():
         model.save(str(folder / f"{name}.zip"))
@@ -91,7 +92,7 @@ def _restamp(path: Path, tmp_path: Path, **changes) -> Path:
 @pytest.mark.parametrize(
     ("name", "match"),
     [
-        ("a2c", r"unsupported algorithm A2C: PolicyAgent supports PPO, SAC, TD3"),
+        ("dqn", r"unsupported algorithm DQN: PolicyAgent supports A2C, ARS, CrossQ, DDPG, PPO, RecurrentPPO"),
         ("pendulum", r"action space is \[-2, 2\], not u_R in \[0, 0\.4\] m/s"),
         ("plain_pendulum", r"action space is \[-2, 2\], not u_R in \[0, 0\.4\] m/s"),
         ("cartpole", r"observation space has 4 values, not 3 \('errors'\), 10 \('extended'\) or 11 to 33"),
@@ -173,15 +174,12 @@ def test_load_refuses_files_that_are_not_sb3_zips(tmp_path):
 # ---------------------------------------------------------------- plain SB3 checkpoints
 
 
-def test_a_plain_checkpoint_is_refused_with_the_call_to_make(saved):
-    with pytest.raises(
-        ValueError,
-        match=r"no omr_gym\.json .*observation space has 10 values: load it with "
-        r"PolicyAgent\.load\(path, observation='extended'\)",
-    ):
-        PolicyAgent.load(saved["plain_extended"])
-    with pytest.raises(ValueError, match=r"PolicyAgent\.load\(path, observation='errors'\)"):
-        PolicyAgent.load(saved["errors"])
+def test_a_plain_checkpoint_is_read_off_its_observation_space(saved):
+    agent = PolicyAgent.load(saved["plain_extended"])
+    assert agent.observation == "extended" and not agent.guard and agent.metadata == {}
+    assert PolicyAgent.load(saved["errors"]).observation == "errors"
+    with pytest.raises(ValueError, match=r"observation= says observation='errors' \(3 values\) .* has 10"):
+        PolicyAgent.load(saved["plain_extended"], observation="errors")
 
 
 def test_a_plain_checkpoint_loads_with_observation_and_matches_sb3(saved):
@@ -315,11 +313,11 @@ def test_a_guarded_action_stays_feasible_after_the_float32_cast(saved):
 
 
 def test_a_live_model_is_checked_too(saved):
-    from stable_baselines3 import A2C
+    from stable_baselines3 import DQN
 
     env = gym.make("OMRPathFollow-v0", observation="extended")
-    with pytest.raises(ValueError, match=r"unsupported algorithm A2C"):
-        PolicyAgent(A2C("MlpPolicy", env, policy_kwargs=tiny(), device="cpu"), "extended")
+    with pytest.raises(ValueError, match=r"unsupported algorithm DQN"):
+        PolicyAgent(DQN("MlpPolicy", gym.make("CartPole-v1"), policy_kwargs=tiny(), device="cpu"), "errors")
     model = _ppo(env)
     with pytest.raises(
         ValueError, match=r"observation='errors' takes 3 values but the policy's observation space has 10"
