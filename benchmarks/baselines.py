@@ -5,8 +5,10 @@
     python benchmarks/baselines.py --no-train            # tabulate what results.json holds
 
 Writes ``<out>/results.json`` (kept between calls: runs already there are not repeated),
-``docs/figures/baselines_learning_curves.png`` and the table's Markdown on stdout (paste it
-into docs/baselines.md, which says how it was made).  MPC15's episode costs are cached in
+``docs/figures/baselines_learning_curves.png`` and the tables' Markdown on stdout (paste them
+into docs/baselines.md, which says how they were made): the controllers ranked within the
+wheel limit (a model that saturated a wheel scored by its guarded evaluation) and raw, then
+the summary and the per-seed table.  MPC15's episode costs are cached in
 ``<out>/mpc15.json``.  One training at a time, each under ``nice``; see harness/baselines.py.
 """
 
@@ -29,6 +31,7 @@ from harness.baselines import (  # noqa: E402
     checkpoints,
     evaluate_controller,
     plot_learning_curves,
+    ranking_table,
     seed_table,
     selected_model,
     table,
@@ -108,6 +111,11 @@ def main(argv: list[str] | None = None) -> None:
         r for r in rows
         if r["algo"] in args.algos and r["steps"] == budgets[r["algo"]] and r.get("recipe") == digests[r["algo"]]
     ]  # fmt: skip
+    print("Within the wheel limit:\n")
+    print(ranking_table(selected, reference, within_limit=True))
+    print("\nRaw:\n")
+    print(ranking_table(selected, reference, within_limit=False))
+    print()
     print(table(selected, reference))
     print()
     print(seed_table(selected, reference))

@@ -7,9 +7,16 @@ checkpoints every ``save_freq`` steps; the checkpoints give the learning curve (
 scenario's cost as a ratio to MPC15's), the final model (or, with validation during
 training, rl-zoo3's best model: :func:`selected_model`) gives the table: the paper scenario
 and 20 held-out random starts (``reset(seed=0..19)``) on the eight, a circle and random
-curves.  Training seeds are ``1000 * (k + 1)`` for seed index k: rl-zoo3 seeds sub-env i
-with ``seed + i`` and later episodes draw from those generators, so no evaluation seed is
-ever a training reset seed.  MPC15's episode costs are computed once and cached as JSON.
+curves (the ``heldout`` suite of :mod:`harness.suites`).  Training seeds are ``1000 * (k + 1)``
+for seed index k: rl-zoo3 seeds sub-env i with ``seed + i`` and later episodes draw from those
+generators, so no evaluation seed is ever a training reset seed.  MPC15's episode costs are
+computed once and cached as JSON.
+
+Every result carries, beside the costs, the steps with a commanded wheel over q_max
+(``saturated``) and the integral of the excess (``excess``, m/s x s).  :func:`ranking_table`
+ranks the controllers two ways (:mod:`harness.ranking`): within the wheel limit (a
+controller that saturated on any evaluation episode is scored by its evaluation behind the
+wheel-limit guard, ``guarded``, and marked so) and raw.
 """
 
 from __future__ import annotations
@@ -29,8 +36,11 @@ import gymnasium as gym
 import numpy as np
 
 from agents.constant import ConstantSpeedAgent
+from harness.ranking import RAW_NOTE, WITHIN_LIMIT_NOTE, Standing, rank
+from harness.suites import HELD_OUT_PATHS, HELD_OUT_SEEDS
 from harness.zoo import eval_env_kwargs_args, run_directory
 from omr_gym import ENV_ID
+from omr_gym.guard import GuardedAgent
 from omr_gym.hyperparams import recipe
 from omr_gym.rollout import rollout
 
@@ -40,12 +50,15 @@ __all__ = [
     "HELD_OUT_PATHS",
     "HELD_OUT_SEEDS",
     "Run",
+    "breaks_limit",
     "cached_mpc_reference",
     "checkpoints",
     "ended_early",
     "episodes",
     "evaluate_controller",
+    "limit_excess",
     "plot_learning_curves",
+    "ranking_table",
     "ratios",
     "saturated_fraction",
     "seed_table",
@@ -55,9 +68,6 @@ __all__ = [
     "train_seed",
 ]
 
-#: The paths of the held-out evaluation and its reset seeds (never a training reset seed).
-HELD_OUT_PATHS: tuple[str, ...] = ("eight", "circle", "random")
-HELD_OUT_SEEDS: tuple[int, ...] = tuple(range(20))
 #: The observation variant the shipped recipes train on.
 OBSERVATION = "extended"
 #: Episodes per validation of :func:`train` (rl-zoo3's ``--eval-episodes``).
@@ -96,8 +106,9 @@ def evaluate_controller(
         held_out: Run the held-out starts.
 
     Returns:
-        ``{"paper": {"cost", "saturated", "travel", "end"}, "held_out": {path: {"cost": [...],
-        "saturated": [...], "end": [...]}}}`` (the keys that were run); ``end`` is the episode's
+        ``{"paper": {"cost", "saturated", "excess", "travel", "end"}, "held_out": {path: {"cost": [...],
+        "saturated": [...], "excess": [...], "end": [...]}}}`` (the keys that were run); ``excess``
+        is the episode's ``limit_excess`` (m/s x s); ``end`` is the episode's
         :attr:`~omr_gym.rollout.Episode.end_reason` (``"off path"`` or None on these closed
         paths): an episode that leaves the path stops accumulating cost, so its cost alone
         would flatter it.
@@ -118,7 +129,13 @@ def evaluate_controller(
 
 def _paper_record(ep: Any) -> dict[str, Any]:
     """What the table keeps of the paper-scenario episode (an :class:`omr_gym.rollout.Episode`)."""
-    return {"cost": ep.cost, "saturated": ep.metrics.saturated_steps, "travel": ep.travel, "end": ep.end_reason}
+    return {
+        "cost": ep.cost,
+        "saturated": ep.metrics.saturated_steps,
+        "excess": ep.metrics.limit_excess,
+        "travel": ep.travel,
+        "end": ep.end_reason,
+    }
 
 
 def _held_out_record(eps: Sequence[Any]) -> dict[str, list[Any]]:
@@ -126,6 +143,7 @@ def _held_out_record(eps: Sequence[Any]) -> dict[str, list[Any]]:
     return {
         "cost": [e.cost for e in eps],
         "saturated": [e.metrics.saturated_steps for e in eps],
+        "excess": [e.metrics.limit_excess for e in eps],
         "end": [e.end_reason for e in eps],
     }
 
@@ -138,11 +156,17 @@ def cached_mpc_reference(cache: str | os.PathLike[str], horizon: int = 15) -> di
         horizon: The MPC horizon.
 
     Returns:
-        As :func:`evaluate_controller`, plus ``"constant"``: constant u_ref on the same episodes.
+        As :func:`evaluate_controller`, plus ``"constant"``: constant u_ref on the same episodes,
+        and ``"constant_guarded"``: the same behind the wheel-limit guard (added to a cache
+        written before it existed).
     """
     cache = Path(cache)
     if cache.is_file():
-        return json.loads(cache.read_text())
+        cached = json.loads(cache.read_text())
+        if "constant_guarded" not in cached:
+            cached["constant_guarded"] = evaluate_controller(GuardedAgent(ConstantSpeedAgent(0.2)))
+            cache.write_text(json.dumps(cached, indent=1))
+        return cached
 
     from agents.mpc import MPCAgent  # CasADi: only the MPC reference needs it
 
@@ -158,6 +182,7 @@ def cached_mpc_reference(cache: str | os.PathLike[str], horizon: int = 15) -> di
         eps = [rollout(env, mpc, seed=seed) for seed in HELD_OUT_SEEDS]
         result["held_out"][path] = _held_out_record(eps)
     result["constant"] = evaluate_controller(ConstantSpeedAgent(0.2))
+    result["constant_guarded"] = evaluate_controller(GuardedAgent(ConstantSpeedAgent(0.2)))
     result["wall_time_s"] = time.perf_counter() - start
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(result, indent=1))
@@ -294,6 +319,19 @@ def saturated_fraction(result: Mapping[str, Any]) -> float:
     return float(sum(counts)) / (1200.0 * len(counts))
 
 
+def limit_excess(result: Mapping[str, Any]) -> float | None:
+    """The mean limit excess per held-out episode, m/s x s (None for a result recorded before it was)."""
+    values = [x for costs in result["held_out"].values() for x in costs.get("excess", [None])]
+    return None if not values or any(x is None for x in values) else float(np.mean(values))
+
+
+def breaks_limit(result: Mapping[str, Any]) -> bool:
+    """Whether any episode of ``result`` (paper scenario or held-out start) saturated a wheel."""
+    counts = [result["paper"]["saturated"]] if "paper" in result else []
+    counts += [n for costs in result.get("held_out", {}).values() for n in costs["saturated"]]
+    return any(n > 0 for n in counts)
+
+
 def ended_early(result: Mapping[str, Any]) -> int:
     """Episodes of ``result`` (paper scenario and held-out starts) that ended before their 1200 steps.
 
@@ -329,19 +367,20 @@ def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> st
     """
     lines = [
         "| controller | seeds | env steps | wall time / seed | paper | held-out (all 60) | eight | circle | random "
-        "| paper saturated steps | held-out saturated | ended early |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| paper saturated steps | held-out saturated | held-out limit excess (m/s·s) | ended early |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     const = reference["constant"]
     cr = ratios(const, reference)
     lines.append(
         f"| MPC15 | - | - | - | 1.000 ({reference['paper']['cost']:.3f}) | 1.000 | 1.000 | 1.000 | 1.000 "
-        f"| {reference['paper']['saturated']} | {saturated_fraction(reference):.1%} | {ended_early(reference)} |"
+        f"| {reference['paper']['saturated']} | {saturated_fraction(reference):.1%} | {_excess(reference)} "
+        f"| {ended_early(reference)} |"
     )
     lines.append(
         f"| constant u_ref | - | - | - | {cr['paper']:.3f} | {cr['held_out']:.3f} | {cr['eight']:.3f} "
         f"| {cr['circle']:.3f} | {cr['random']:.3f} | {const['paper']['saturated']} | {saturated_fraction(const):.1%} "
-        f"| {ended_early(const)} |"
+        f"| {_excess(const)} | {ended_early(const)} |"
     )
     for algo in sorted({row["algo"] for row in rows}):
         mine = [row for row in rows if row["algo"] == algo]
@@ -353,10 +392,88 @@ def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> st
         wall = _mean_std([row["wall_time_s"] for row in mine], digits=0) + " s"
         early = sum(ended_early(row["final"]) for row in mine)
         total = sum(episodes(row["final"]) for row in mine)
+        excess = _excess_mean([row["final"] for row in mine])
         lines.append(
             f"| {algo.upper()} | {len(mine)} ({', '.join(str(row['seed']) for row in mine)}) | {steps} | {wall} "
-            f"| {' | '.join(cells)} | {sat} | {held:.1%} | {early} of {total} |"
+            f"| {' | '.join(cells)} | {sat} | {held:.1%} | {excess} | {early} of {total} |"
         )
+    return "\n".join(lines)
+
+
+def _excess(result: Mapping[str, Any]) -> str:
+    value = limit_excess(result)
+    return "-" if value is None else f"{value:.4f}"
+
+
+def _excess_mean(results: Sequence[Mapping[str, Any]]) -> str:
+    values = [limit_excess(r) for r in results]
+    return "-" if any(v is None for v in values) else f"{float(np.mean([v for v in values if v is not None])):.4f}"
+
+
+def _ranked_row(
+    name: str, results: Sequence[Mapping[str, Any]], reference: Mapping[str, Any], guarded: bool
+) -> tuple[Standing, str]:
+    """A controller's standing (by the mean held-out ratio over its seeds) and its table cells."""
+    rs = [ratios(r, reference) for r in results]
+    cells = " | ".join(_mean_std([r[key] for r in rs]) for key in ("paper", "held_out", "eight", "circle", "random"))
+    early = sum(ended_early(r) for r in results)
+    held = float(np.mean([saturated_fraction(r) for r in results]))
+    paper_sat = _mean_std([r["paper"]["saturated"] for r in results], digits=0)
+    standing = Standing(name, float(np.mean([r["held_out"] for r in rs])), guarded, early)
+    text = (
+        f"{cells} | {paper_sat} | {held:.1%} | {_excess_mean(results)} | {early} of {sum(episodes(r) for r in results)}"
+    )
+    return standing, text
+
+
+def ranking_table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any], within_limit: bool) -> str:
+    """The controllers ranked by their held-out cost ratio to MPC15: within the wheel limit, or raw.
+
+    Within the limit, a controller that saturated a wheel on any evaluation episode (of any
+    seed) is scored by its evaluation behind the wheel-limit guard (the rows' ``guarded``;
+    ``reference["constant_guarded"]`` for constant u_ref) and marked "(guarded)"; an algorithm
+    with a seed that has no guarded evaluation is left out, with a line saying so.  Raw: every
+    controller as it acts.  Ratios are means ± std over the seeds.
+
+    Args:
+        rows: As :func:`table`, with ``guarded`` (:func:`evaluate_controller` behind the guard).
+        reference: MPC15's costs, with ``constant`` (and ``constant_guarded``).
+        within_limit: Which ranking.
+
+    Returns:
+        The note and the table's Markdown.
+    """
+    entries: list[tuple[Standing, str]] = [_ranked_row("MPC15", [reference], reference, False)]
+    missing = []
+    const = reference["constant"]
+    if within_limit and breaks_limit(const):
+        if "constant_guarded" in reference:
+            entries.append(_ranked_row("constant u_ref", [reference["constant_guarded"]], reference, True))
+        else:
+            missing.append("constant u_ref")
+    else:
+        entries.append(_ranked_row("constant u_ref", [const], reference, False))
+    for algo in sorted({row["algo"] for row in rows}):
+        mine = [row for row in rows if row["algo"] == algo]
+        fenced = within_limit and any(breaks_limit(row["final"]) for row in mine)
+        if fenced and not all("guarded" in row for row in mine):
+            missing.append(algo.upper())
+            continue
+        entries.append(
+            _ranked_row(algo.upper(), [row["guarded" if fenced else "final"] for row in mine], reference, fenced)
+        )
+    order = rank([standing for standing, _ in entries])
+    by_name = {standing.name: text for standing, text in entries}
+    lines = [
+        WITHIN_LIMIT_NOTE if within_limit else RAW_NOTE,
+        "",
+        "| rank | controller | paper | held-out (all 60) | eight | circle | random | paper saturated steps "
+        "| held-out saturated | held-out limit excess (m/s·s) | ended early |",
+        "|---:|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    lines += [f"| {k} | {s.label} | {by_name[s.name]} |" for k, s in enumerate(order, start=1)]
+    if missing:
+        lines += ["", f"Not ranked (no guarded evaluation recorded): {', '.join(missing)}."]
     return "\n".join(lines)
 
 
@@ -375,8 +492,9 @@ def seed_table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) 
     """
     lines = [
         "| algorithm | seed | env steps | wall time | load | paper | held-out (all 60) | eight | circle | random "
-        "| paper saturated steps | held-out saturated | ended early | guarded: paper / held-out |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| paper saturated steps | held-out saturated | held-out limit excess (m/s·s) | ended early "
+        "| guarded: paper / held-out |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in sorted(rows, key=lambda r: (r["algo"], r["seed"])):
         r = ratios(row["final"], reference)
@@ -389,7 +507,7 @@ def seed_table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) 
         lines.append(
             f"| {row['algo'].upper()} | {row['seed']} | {row['steps']} | {row['wall_time_s']:.0f} s | {load} "
             f"| {cells} | {row['final']['paper']['saturated']} | {saturated_fraction(row['final']):.1%} "
-            f"| {ended_early(row['final'])} | {guarded} |"
+            f"| {_excess(row['final'])} | {ended_early(row['final'])} | {guarded} |"
         )
     return "\n".join(lines)
 

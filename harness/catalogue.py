@@ -28,7 +28,13 @@ plant-aware MPC").  On the nominal robot both are ``MPC<h>`` exactly.
 
 The constant-speed columns are *defined* by their saturation strategy; a saturation
 override (:func:`parse_saturation`) applies to the agents whose strategy is a setting
-rather than their definition: MPC, FS, PPO and BC.
+rather than their definition: MPC, FS, PPO, BC and the user's own agents.
+
+Beyond the catalogue, a spec may name any Stable-Baselines3 zip (kind ``"policy"`` with its
+``model`` file; a zip without the project's metadata carries the ``observation`` variant its
+spaces give) or any Python controller (kind ``"controller"``: an ``entry_point``
+``"module:callable"``, :mod:`harness.controllers`).  A spec with ``guarded`` runs its agent
+behind the wheel-limit guard (:class:`omr_gym.guard.GuardedAgent`).
 """
 
 from __future__ import annotations
@@ -45,7 +51,9 @@ from typing import Any
 import gymnasium as gym
 
 from agents.constant import ConstantSpeedAgent, FeasibleSpeedAgent
+from harness.controllers import build_controller, load_entry_point
 from omr_gym import ENV_ID
+from omr_gym.config import Observation
 from omr_gym.controller import Controller
 from omr_gym.saturation import Saturation
 
@@ -76,6 +84,8 @@ AGENT_CHOICES = (
     "MPC15-oracle, MPC15-robust (or MPC<horizon>-oracle/-robust), FS, PPO, BC, PPO-DR"
 )
 SATURATION_CHOICES = "none, clip, scale, priority, priority:<share in [0, 1]>"
+#: The observation variant that appends the commands sent (a policy's zip records D).
+HISTORY = Observation.EXTENDED_HISTORY.value
 
 _CONSTANT_SATURATION = {"NC": "none", "VC": "clip", "VS": "scale"}
 
@@ -91,6 +101,7 @@ class AgentKind(str, Enum):
     FEASIBLE = "feasible"  # largest feasible u_R (agents.constant.FeasibleSpeedAgent)
     MPC = "mpc"  # agents.mpc.MPCAgent
     POLICY = "policy"  # a trained zip (agents.policy.PolicyAgent)
+    CONTROLLER = "controller"  # a user's factory "module:callable" (harness.controllers)
 
 
 @dataclass(frozen=True)
@@ -106,6 +117,11 @@ class AgentSpec:
         model: the policy's zip file.
         plant: the MPC's prediction model: None (the nominal robot), ``"oracle"`` (the
             episode's true plant) or ``"robust"`` (what the robot knows, docs/mpc.md).
+        observation: a policy zip without the project's metadata: its observation variant
+            (None: the metadata's); a controller: its env's observation variant.
+        entry_point: a controller's factory, ``"module:callable"``.
+        factory: a controller's factory passed from Python (in-process runs only).
+        guarded: run the agent behind the wheel-limit guard.
     """
 
     name: str
@@ -115,6 +131,22 @@ class AgentSpec:
     horizon: int | None = None
     model: str | None = None
     plant: str | None = None
+    observation: str | None = None
+    entry_point: str | None = None
+    factory: Any = None
+    guarded: bool = False
+
+    @property
+    def label(self) -> str:
+        """The name, with ``" (guarded)"`` when the agent runs behind the wheel-limit guard."""
+        return f"{self.name} (guarded)" if self.guarded else self.name
+
+    @property
+    def source(self) -> str | None:
+        """Where a user's agent comes from: its zip or its entry point (None for built-in agents)."""
+        if self.kind == AgentKind.CONTROLLER:
+            return self.entry_point or f"a {type(self.factory).__name__} passed from Python"
+        return self.model if self.kind == AgentKind.POLICY and self.name not in POLICY_MODELS else None
 
     @property
     def saturation_label(self) -> str:
@@ -198,7 +230,7 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
             env's delay up to D.
         **env_kwargs: more env arguments (``perturbation``, ``perturbation_scale``, ...).
     """
-    history, design = _history_of(spec) if observation == "extended+history" else (0, False)
+    history, design = _history_of(spec) if observation == HISTORY else (0, False)
     env = gym.make(
         ENV_ID,
         path=path,
@@ -215,13 +247,22 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
     return env
 
 
+def _zip_reading(spec: AgentSpec) -> dict[str, Any]:
+    """How a spec's zip is read: its metadata's variant, or the one recorded in the spec.
+
+    A zip without metadata whose variant is ``"extended+history"`` observes the commands
+    sent only (the design constants need the metadata that says so).
+    """
+    return {"observation": spec.observation, "design_context": False if spec.observation == HISTORY else None}
+
+
 def _history_of(spec: AgentSpec) -> tuple[int, bool]:
     """D and the design flag of an ``"extended+history"`` policy's zip (:func:`agents.policy.history_spec`)."""
     from agents.loading import history_spec  # SB3 and torch: imported only when a policy runs
 
     if spec.model is None:
         raise ValueError(f"{spec.name} has no model file, so its history length is not known")
-    return history_spec(spec.model)
+    return history_spec(spec.model, **_zip_reading(spec))
 
 
 def make_agent(spec: AgentSpec, env: gym.Env) -> Controller:
@@ -236,6 +277,9 @@ def make_agent(spec: AgentSpec, env: gym.Env) -> Controller:
         from agents.mpc import MPCAgent  # CasADi: imported only when an MPC column runs
 
         return MPCAgent.from_env(env, horizon=spec.horizon)
+    if spec.kind == AgentKind.CONTROLLER:
+        factory = spec.factory if spec.entry_point is None else load_entry_point(spec.entry_point)
+        return build_controller(factory, env, spec.source or spec.name)
     raise ValueError(f"make_agent cannot build {spec!r}; policies are loaded with load_policy, MPCs need a horizon")
 
 
@@ -264,4 +308,4 @@ def load_policy(spec: AgentSpec) -> Controller:
 
     if spec.model is None:
         raise ValueError(f"{spec.name} has no model file")
-    return PolicyAgent.load(spec.model)
+    return PolicyAgent.load(spec.model, **_zip_reading(spec))

@@ -4,6 +4,13 @@
 (:func:`harness.signals.run_cli`) before it imports this module, so that Ctrl-C or SIGTERM
 during the imports of NumPy, CasADi and torch already exits 130 / 143 with one line.
 
+Four reports: Table 1 (the default), the robustness table (``--perturbation``, several
+paths, ``--reference``), the sweep (``--sweep``) and the scores (:mod:`harness.scores`:
+``--policy``, ``--agent`` or ``--suite``; any agent ranked beside MPC15 within the wheel limit
+and raw).  Every ``--policy`` zip and ``--agent`` controller (and the catalogue's policies) is
+loaded and tried on the env for one step before the first rollout
+(:func:`harness.grid.check_agents`).
+
 Exit status: 0 done; 1 a rollout failed or the Ray cluster could not be reached (nothing
 written), or the output folder could not take the files (they are kept in a folder the
 message names); 2 bad input (before any rollout, nothing written); 130 on SIGINT (Ctrl-C)
@@ -20,7 +27,7 @@ import time
 from harness import signals
 from harness.catalogue import AGENT_CHOICES
 from harness.files import OutputDir, OutputDirError, PublishError, new_run_id
-from harness.grid import RolloutError, run_evaluation
+from harness.grid import RolloutError, check_agents, run_evaluation
 from harness.ray_backend import ClusterError
 from harness.report import format_table1, write_outputs
 from harness.robustness import (
@@ -31,7 +38,9 @@ from harness.robustness import (
     write_sweep,
     write_table,
 )
+from harness.scores import ScoresConfig, build_scores, run_scores, write_scores
 from harness.settings import EvalConfig, EvaluationError, build_config
+from harness.suites import SUITE_CHOICES
 from omr_gym.paths import PATH_NAMES
 
 __all__ = ["EPILOG", "main", "parse_args", "settings"]
@@ -94,11 +103,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--seeds",
-        metavar="N",
-        type=int,
-        default=0,
-        help="N > 0: N random initial conditions (env.reset(seed=0..N-1)) instead of the paper's "
-        "start; each metric is the mean, with the sample std under <metric>_std. "
+        metavar="SEEDS",
+        default="0",
+        help="random initial conditions instead of the paper's start: N (env.reset(seed=0..N-1)), an inclusive "
+        "range A-B (7000-7019) or a list a,b,c (3,5,9); each metric is the mean, with the sample std under "
+        "<metric>_std. Seeds 0..19 are the project's held-out starts (training resets from 100000 on). "
         "Default: 0 (the paper's start)",
     )
     parser.add_argument(
@@ -110,6 +119,43 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=int,
         default=1,
         help="processes for parallel rollouts (1 = in this process). Default: 1",
+    )
+    parser.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        metavar="[NAME=]PATH",
+        help="a Stable-Baselines3 zip to score (PPO, A2C, SAC, TD3, DDPG; TRPO, TQC, CrossQ, ARS, RecurrentPPO "
+        "with sb3-contrib), from a plain model.save() too: its observation variant and action scale are read "
+        "off its spaces. NAME is its column (default the file's stem). Repeat for several. Writes the scores "
+        "(results.json, scores.md): every agent beside MPC15, ranked within the wheel limit and raw",
+    )
+    parser.add_argument(
+        "--agent",
+        action="append",
+        default=[],
+        metavar="[NAME=]MODULE:CALLABLE",
+        help="a Python controller to score: MODULE:CALLABLE names a factory (called with the env if it has a "
+        "required positional parameter, else with nothing) returning an object with reset() and "
+        "act(obs, info) -> u_R in m/s; the module must be importable (PYTHONPATH), also by the worker "
+        "processes. NAME is its column (default the callable's name). Repeat for several. Writes the scores",
+    )
+    parser.add_argument(
+        "--observation",
+        metavar="VARIANT",
+        default=None,
+        help="errors, extended or extended+history: the observation of a --policy zip without the project's "
+        "metadata whose spaces do not say it, and the env observation of the --agent controllers. "
+        "Default: read off the zip; errors for controllers",
+    )
+    parser.add_argument(
+        "--suite",
+        metavar="NAME",
+        default=None,
+        help=f"score on a named suite of starts instead of --path/--seeds/--perturbation: {SUITE_CHOICES} "
+        "(paper: the paper's start; heldout: reset seeds 0..19 on eight, circle and random; mild, realistic, "
+        "harsh: the robustness protocol, seeds 0..49 on eight and random on that robot), paired with MPC15 "
+        "(or --reference). Writes the scores",
     )
     parser.add_argument(
         "--models",
@@ -206,19 +252,51 @@ def _robustness_mode(args: argparse.Namespace, paths: list[str]) -> bool:
     )
 
 
-def settings(args: argparse.Namespace) -> tuple[EvalConfig | RobustnessConfig, OutputDir]:
+def _scores_mode(args: argparse.Namespace) -> bool:
+    """The scores, unless a sweep or the robustness table of several presets is asked for."""
+    several = args.perturbation is not None and len([p for p in args.perturbation.split(",") if p.strip()]) > 1
+    return not args.sweep and (args.suite is not None or (bool(args.policy or args.agent) and not several))
+
+
+def _check_suite_options(args: argparse.Namespace) -> None:
+    if args.suite is None:
+        return
+    given = [
+        option
+        for option, value in (
+            ("--path", args.path),
+            ("--seeds", None if args.seeds == "0" else args.seeds),
+            ("--perturbation", args.perturbation),
+            ("--perturbation-scale", args.perturbation_scale),
+            ("--sweep", args.sweep or None),
+            ("--scales", args.scales),
+        )
+        if value is not None
+    ]
+    if given:
+        raise EvaluationError(f"--suite sets the paths, seeds and robot; do not combine it with {', '.join(given)}")
+
+
+def settings(args: argparse.Namespace) -> tuple[EvalConfig | RobustnessConfig | ScoresConfig, OutputDir]:
     """The run's settings and its output folder, every option checked before any work.
 
+    Every policy and user controller is also tried on the env for one step
+    (:func:`harness.grid.check_agents`), so that a bad one stops the run here.
+
     Raises:
-        EvaluationError: a bad option (one line).
+        EvaluationError: a bad option or agent (one line).
         OutputDirError: an output folder that cannot be written (one line).
     """
     paths = _paths(args.path)
-    robust = _robustness_mode(args, paths)
+    _check_suite_options(args)
+    scores = _scores_mode(args)
+    robust = not scores and _robustness_mode(args, paths)
     if args.scales is not None and not args.sweep:
         raise EvaluationError("--scales needs --sweep (the robustness table takes one --perturbation-scale)")
     if args.sweep and args.perturbation_scale is not None:
         raise EvaluationError("--sweep takes its scales from --scales, not --perturbation-scale")
+    if args.observation is not None and not (args.policy or args.agent):
+        raise EvaluationError("--observation applies to --policy zips and --agent controllers; none is given")
     config = build_config(
         agents=args.agents.split(",") if args.agents is not None else None,
         path=paths[0],
@@ -229,14 +307,27 @@ def settings(args: argparse.Namespace) -> tuple[EvalConfig | RobustnessConfig, O
         workers=args.workers,
         models_dir=args.models,
         ray_address=args.ray_address,
+        # the scores run on one robot, this one; the robustness reports set theirs per cell
+        perturbation=(args.perturbation or "nominal") if scores else "nominal",
+        perturbation_scale=args.perturbation_scale if scores and args.perturbation_scale is not None else 1.0,
+        policies=args.policy,
+        controllers=args.agent,
+        observation=args.observation,
     )
     out = OutputDir.check(args.out)
+    if scores:
+        ranked = build_scores(config, args.suite, paths, args.reference)
+        check_agents(ranked.grid.cell_config(ranked.grid.paths[0], ranked.grid.conditions[0]))
+        return ranked, out
     if not robust:
+        check_agents(config)
         return config, out
     presets = args.perturbation or ("realistic" if args.sweep else "nominal")
     scale = 1.0 if args.perturbation_scale is None else args.perturbation_scale
     sweep = _scales(args.scales) if args.sweep else None
-    return build_robustness(config, paths, presets, scale, args.reference, sweep), out
+    grid = build_robustness(config, paths, presets, scale, args.reference, sweep)
+    check_agents(grid.cell_config(grid.paths[0], grid.conditions[0]))
+    return grid, out
 
 
 def _run_robustness(config: RobustnessConfig, out: OutputDir, args: argparse.Namespace, command: str, start: float):
@@ -256,11 +347,15 @@ def main(argv: list[str] | None = None) -> int:
     except (EvaluationError, OutputDirError) as exc:
         print(f"evaluate.py: error: {exc}", file=sys.stderr)
         return 2
-    for note in config.base.notes if isinstance(config, RobustnessConfig) else config.notes:
+    for note in config.notes if isinstance(config, EvalConfig) else config.base.notes:
         print(f"note: {note}", file=sys.stderr)
     command = shlex.join(["python", "evaluate.py", *(sys.argv[1:] if argv is None else argv)])
     try:
-        if isinstance(config, RobustnessConfig):
+        if isinstance(config, ScoresConfig):
+            ranked = run_scores(config)
+            tables, files = write_scores(ranked, config, out, command, time.perf_counter() - start, new_run_id())
+            print(tables)
+        elif isinstance(config, RobustnessConfig):
             tables, files = _run_robustness(config, out, args, command, start)
             print(tables)
         else:

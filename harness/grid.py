@@ -10,14 +10,27 @@ The pool's workers are set up by :func:`harness.signals.worker_init`: they leave
 this process, unwind and end on SIGTERM, die with this process however it ends (SIGKILL
 included), and keep their temporary files (the MPC's builds) in one folder that is removed
 with the pool.
+
+Progress (:class:`Progress`): a live bar on stderr when it is a terminal, else one plain line
+every :data:`PROGRESS_SECONDS` (``rollouts 120/400, 31 s, ~72 s left``), the same in the
+serial, pool and Ray paths.
+
+Every episode counts its ``guard_steps``: the steps at which the wheel-limit guard
+(:class:`omr_gym.guard.GuardedAgent`) would have lowered the agent's u_R, i.e. commanded a
+wheel over the limit the controller knows (``info["max_feasible_speed"]``).  An agent without
+any is unchanged by the guard, so its episodes are also its guarded ones.  User agents are
+tried on the env before any rollout (:func:`check_agents`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import signal
+import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, wait
@@ -29,9 +42,11 @@ import numpy as np
 
 from harness import signals
 from harness.catalogue import AgentKind, AgentSpec, load_policy, make_agent, make_env
-from harness.settings import EvalConfig
+from harness.settings import EvalConfig, EvaluationError
 from omr_gym.backend import MATH
 from omr_gym.control_law import pose_from_errors, tracking_errors
+from omr_gym.controller import Controller
+from omr_gym.guard import GuardedAgent
 from omr_gym.path_spec import make_path
 from omr_gym.paths import Path
 from omr_gym.robot import RobotParams
@@ -39,11 +54,16 @@ from omr_gym.rollout import rollout
 from omr_gym.scenarios import SCENARIOS, float_frame
 
 __all__ = [
+    "GUARD_STEPS",
+    "PROGRESS_SECONDS",
     "EpisodeResult",
     "EvaluationRun",
+    "Progress",
     "RolloutError",
     "Task",
     "aggregate",
+    "breaks_limit",
+    "check_agents",
     "run_episode",
     "run_evaluation",
     "run_grid",
@@ -58,6 +78,10 @@ POLL_SECONDS = 0.1  # how often the parent wakes while the workers run
 STOP_SECONDS = 2.0
 #: The prefix of the workers' temporary folder (the MPC's builds), removed with the pool.
 WORKERS_PREFIX = "omr-eval-workers-"
+#: Seconds between two plain progress lines when stderr is not a terminal.
+PROGRESS_SECONDS = 5.0
+#: The episode statistic: steps at which the wheel-limit guard would have lowered u_R.
+GUARD_STEPS = "guard_steps"
 
 
 class RolloutError(RuntimeError):
@@ -98,8 +122,8 @@ class Task:
 
     @property
     def label(self) -> str:
-        """``"MPC15"`` or ``"MPC15 seed 3"``."""
-        return self.spec.name if self.seed is None else f"{self.spec.name} seed {self.seed}"
+        """``"MPC15"``, ``"MPC15 seed 3"`` or ``"PPO (guarded) seed 3"``."""
+        return self.spec.label if self.seed is None else f"{self.spec.label} seed {self.seed}"
 
 
 @dataclass(frozen=True)
@@ -138,6 +162,51 @@ def start_options(env: Any, config: EvalConfig, seed: int | None) -> tuple[int |
     return 0, {"pose": pose_from_errors(float_frame(info["path"], 0.0), x_e, y_e, theta_e, MATH), "s": 0.0}
 
 
+class _Reply:
+    """A controller that answers with the last u_R it was given (for :class:`_GuardWatch`)."""
+
+    u_R = 0.0
+
+    def reset(self) -> None:
+        """Nothing to reset."""
+
+    def act(self, observation: Any, info: dict[str, Any]) -> float:
+        """The u_R given last, m/s."""
+        return self.u_R
+
+
+class _GuardWatch:
+    """Passes an agent's u_R through unchanged and counts the steps the wheel-limit guard would lower it.
+
+    The count asks :class:`omr_gym.guard.GuardedAgent` itself what it would send, so the rule
+    is the guard's.
+    """
+
+    def __init__(self, agent: Controller) -> None:
+        self.agent = agent
+        self._reply = _Reply()
+        self._guard = GuardedAgent(self._reply)
+        self.guard_steps = 0
+
+    def reset(self) -> None:
+        self.agent.reset()
+        self.guard_steps = 0
+
+    def act(self, observation: Any, info: dict[str, Any]) -> Any:
+        u = self.agent.act(observation, info)
+        try:
+            self._reply.u_R = float(u)
+        except (TypeError, ValueError):
+            return u  # not a number: the rollout refuses it with its own message
+        if self._guard.act(observation, info) < self._reply.u_R:
+            self.guard_steps += 1
+        return u
+
+    def stats(self) -> dict[str, Any]:
+        own = dict(self.agent.stats()) if hasattr(self.agent, "stats") else {}
+        return {**own, GUARD_STEPS: self.guard_steps}
+
+
 def _agent_stats(agent: Any, metrics: Mapping[str, Number]) -> dict[str, Number]:
     """The agent's numeric ``stats()``.
 
@@ -159,22 +228,29 @@ def run_episode(spec: AgentSpec, config: EvalConfig, seed: int | None = None, ke
     Args:
         spec: the agent.
         config: the run (path, start, length, perturbation).
-        seed: the random start's seed (``config.seeds > 0``), else unused.
+        seed: the random start's seed (``config.seeds`` not empty), else unused.
         keep_trace: keep the trace and the path for the figures.
+
+    The agent runs behind the wheel-limit guard when ``spec.guarded``; the stats hold its
+    :data:`GUARD_STEPS`.
     """
     agent = load_policy(spec) if spec.kind == AgentKind.POLICY else None
-    observation = getattr(agent, "observation", "errors")
+    observation = getattr(agent, "observation", spec.observation or "errors")
     env = make_env(spec, config.path, config.steps, observation=observation, **config.env_options)
     try:
         if agent is None:
             agent = make_agent(spec, env)
+        check_env = getattr(agent, "check_env", None)
+        if callable(check_env):  # a policy: its spaces against this env's
+            check_env(env)
+        watch = _GuardWatch(GuardedAgent(agent) if spec.guarded else agent)
         cfg = env.unwrapped.config  # type: ignore[attr-defined]
         reset_seed, options = start_options(env, config, seed)
-        episode = rollout(env, agent, seed=reset_seed, options=options, max_steps=config.steps, trace=keep_trace)
+        episode = rollout(env, watch, seed=reset_seed, options=options, max_steps=config.steps, trace=keep_trace)
         metrics = episode.metrics.as_dict()
         return EpisodeResult(
             metrics=metrics,
-            stats=_agent_stats(agent, metrics),
+            stats=_agent_stats(watch, metrics),
             end_reason=episode.end_reason,
             robot=cfg.robot,
             u_ref=cfg.u_ref,
@@ -183,6 +259,36 @@ def run_episode(spec: AgentSpec, config: EvalConfig, seed: int | None = None, ke
         )
     finally:
         env.close()
+
+
+def breaks_limit(episodes: Sequence[EpisodeResult]) -> bool:
+    """Whether an agent commanded a wheel over the limit it knows in any of ``episodes`` (:data:`GUARD_STEPS`)."""
+    return any(ep.stats.get(GUARD_STEPS, 0) > 0 for ep in episodes)
+
+
+def check_agents(config: EvalConfig) -> None:
+    """Try every policy and user controller of ``config`` for one step, before any rollout.
+
+    Each is built as its tasks build it (the zip loaded and checked against the env's spaces,
+    the controller's module imported and its factory called) on the run's first start, and
+    acts once on the reset observation through :func:`omr_gym.rollout.rollout`.  The
+    catalogue's other agents (constant speeds, FS, the MPCs) need no such check.
+
+    Raises:
+        EvaluationError: one line naming the agent, where it comes from and what failed.
+    """
+    one_step = dataclasses.replace(config, episode_seconds=config.dt)
+    seed = config.seeds[0] if config.seeds else None
+    for spec in config.agents:
+        if spec.kind not in (AgentKind.POLICY, AgentKind.CONTROLLER):
+            continue
+        try:
+            run_episode(spec, one_step, seed, keep_trace=False)
+        except Exception as exc:  # whatever the user's code raises, as one line before any rollout
+            text = " ".join(str(exc).split()) or "(no message)"
+            kind = "" if isinstance(exc, ValueError) else f"{type(exc).__name__}: "
+            where = spec.source or spec.model
+            raise EvaluationError(f"agent {spec.name}{f' ({where})' if where else ''}: {kind}{text}") from None
 
 
 def _run_task(task: Task) -> EpisodeResult:
@@ -283,6 +389,72 @@ def _run_parallel(
     return results
 
 
+class Progress:
+    """A grid's progress on stderr: a live bar on a terminal, else a plain line every few seconds.
+
+    Args:
+        total: the number of tasks.
+        desc: what they are (``"rollouts"``).
+        enabled: None: the bar on a terminal, plain lines otherwise; True: the bar; False: nothing.
+        stream: where to write (default ``sys.stderr``).
+        interval: seconds between two plain lines (default :data:`PROGRESS_SECONDS`).
+
+    Call :meth:`update` as tasks finish and :meth:`close` at the end (the lines stop at once).
+    A plain line reads ``rollouts 120/400, 31 s, ~72 s left`` (the estimate once a task has
+    finished), also while a long task runs and none finishes.
+    """
+
+    def __init__(
+        self,
+        total: int,
+        desc: str = "rollouts",
+        enabled: bool | None = None,
+        stream: Any = None,
+        interval: float | None = None,
+    ) -> None:
+        self.total, self.desc, self.done = total, desc, 0
+        self._stream = sys.stderr if stream is None else stream
+        self._start = time.monotonic()
+        self._bar: Any = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        terminal = bool(getattr(self._stream, "isatty", lambda: False)())
+        if enabled or (enabled is None and terminal):
+            from tqdm import tqdm  # the bar only; keeps the import of this module light
+
+            self._bar = tqdm(total=total, desc=desc, unit="episode", file=self._stream)
+        elif enabled is None:
+            every = PROGRESS_SECONDS if interval is None else interval
+            self._thread = threading.Thread(target=self._lines, args=(every,), daemon=True, name="progress")
+            self._thread.start()
+
+    def line(self) -> str:
+        """The plain line now: done/total, elapsed s and, once a task has finished, the time left."""
+        elapsed = time.monotonic() - self._start
+        text = f"{self.desc} {self.done}/{self.total}, {elapsed:.0f} s"
+        if 0 < self.done < self.total:
+            text += f", ~{elapsed / self.done * (self.total - self.done):.0f} s left"
+        return text
+
+    def _lines(self, interval: float) -> None:
+        while not self._stop.wait(interval):
+            print(self.line(), file=self._stream, flush=True)
+
+    def update(self, n: int = 1) -> None:
+        """``n`` more tasks finished."""
+        self.done += n
+        if self._bar is not None:
+            self._bar.update(n)
+
+    def close(self) -> None:
+        """Stop the lines or close the bar."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self._bar is not None:
+            self._bar.close()
+
+
 def run_grid(
     fn: Callable[[T], R],
     tasks: Sequence[T],
@@ -290,6 +462,7 @@ def run_grid(
     progress: bool | None = None,
     label: Callable[[T], str] = str,
     ray_address: str | None = None,
+    desc: str = "rollouts",
 ) -> list[R]:
     """``[fn(t) for t in tasks]``, across ``workers`` processes when more than one, or on Ray.
 
@@ -298,19 +471,19 @@ def run_grid(
         tasks: its arguments.
         workers: processes (1: in this process); with ``ray_address="local"`` the CPUs of
             the Ray instance started here.
-        progress: a tqdm bar on stderr (None: only when stderr is a terminal).
+        progress: :class:`Progress` on stderr (None: a bar on a terminal, plain lines
+            otherwise; True: the bar; False: nothing).
         label: names a task in the error message.
         ray_address: run the tasks on this Ray cluster (:func:`harness.ray_backend.run_on_ray`)
             instead of the process pool; None: the pool.
+        desc: what the tasks are, for the progress.
 
     Raises:
         RolloutError: a task raised; the other tasks are stopped first.
         KeyboardInterrupt: Ctrl-C; the other tasks are stopped first.
         harness.ray_backend.RayUnavailableError: ``ray_address`` without Ray installed.
     """
-    from tqdm import tqdm  # the progress bar only; keeps the import of this module light
-
-    bar = tqdm(total=len(tasks), desc="rollouts", unit="episode", disable=None if progress is None else not progress)
+    bar = Progress(len(tasks), desc, progress)
     try:
         if ray_address is not None:
             from harness.ray_backend import run_on_ray  # Ray: imported only when a cluster is used
@@ -357,12 +530,13 @@ def run_evaluation(config: EvalConfig, progress: bool | None = None) -> Evaluati
 
     Args:
         config: the run.
-        progress: a tqdm bar on stderr (None: only when stderr is a terminal).
+        progress: the progress on stderr (:class:`Progress`: None a bar on a terminal, plain
+            lines otherwise; True the bar; False nothing).
 
     Returns:
         The entries and each agent's first episode (with its trace and path).
     """
-    seeds: list[int | None] = list(range(config.seeds)) if config.seeds else [None]
+    seeds: list[int | None] = list(config.seeds) if config.seeds else [None]
     tasks = [Task(spec, config, seed, i == 0) for spec in config.agents for i, seed in enumerate(seeds)]
     results = run_grid(_run_task, tasks, config.workers, progress, label=_task_label, ray_address=config.ray_address)
     n = len(seeds)

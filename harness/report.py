@@ -14,6 +14,7 @@ from harness.catalogue import PAPER_AGENTS
 from harness.files import OutputDir, json_text, machine_description
 from harness.grid import EvaluationRun
 from harness.settings import EvalConfig
+from harness.suites import seeds_text
 from omr_gym.config import PAPER
 
 __all__ = [
@@ -39,7 +40,7 @@ METRICS = (
     "travel_distance",
 )
 #: Every agent entry of results.json carries these (plus solve times for MPC agents).
-ENTRY_KEYS = (*METRICS, "max_wheel_speed", "saturated_steps", "episode_cost")
+ENTRY_KEYS = (*METRICS, "max_wheel_speed", "saturated_steps", "limit_excess", "episode_cost")
 #: The figures a run owns in its output folder (others' are removed when it publishes).
 FIGURES_GLOB = "figures/*.png"
 
@@ -71,7 +72,8 @@ ROWS = {
 EXTRA_ROWS = {
     "max_wheel_speed": ("Max applied wheel speed (m/s)", 4),
     "max_wheel_speed_commanded": ("Max commanded wheel speed (m/s)", 4),
-    "saturated_steps": ("Saturated steps", 0),
+    "saturated_steps": ("Violations (steps over q_max)", 0),
+    "limit_excess": ("Wheel-limit excess (m/s·s)", 4),
     "episode_cost": ("Episode cost", 3),
     "solve_ms_median": ("MPC solve median (ms)", 2),
     "solve_ms_p99": ("MPC solve p99 (ms)", 2),
@@ -130,7 +132,7 @@ def describe_setup(config: EvalConfig) -> str:
     start = {
         "paper": "the paper's start (-0.75, 0.1) m at s0 = 0 with theta_e(0) = -pi/4 (scenario 'paper')",
         "paper-errors": "the paper's initial error (x_e, y_e, theta_e) placed at s = 0 of this path",
-        "random": f"{config.seeds} random starts (env.reset(seed=0..{config.seeds - 1})); mean ± sample std",
+        "random": f"{len(config.seeds)} random starts (env.reset(seed={seeds_text(config.seeds)})); mean ± sample std",
     }[config.start]
     text = (
         f"Path {config.path_label}; start: {start}; {config.episode_seconds:g} s ({config.steps} steps of "
@@ -182,7 +184,8 @@ def results_document(
         "episode_seconds": config.episode_seconds,
         "steps": config.steps,
         "dt": config.dt,
-        "seeds": config.seeds,
+        "seeds": len(config.seeds),
+        "reset_seeds": list(config.seeds),
         "setup": describe_setup(config),
         "command": command,
         "machine": machine_description(),

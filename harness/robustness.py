@@ -14,9 +14,15 @@ wheel speeds exceeded the TRUE wheel limit.  Two reports (docs/robustness.md,
   divided by the reference agent's at the same scale and seed, and the violation rate
   (violations / steps), each as the median and the 25-75 % band over the seeds.
 
-Seeds are the held-out ones, 0..N-1 (training draws seeds from 100000 on).  The grid of
-(path, perturbation, agent, seed) tasks goes through :func:`harness.grid.run_grid`: the
-local process pool, or a Ray cluster with ``ray_address`` (:func:`run_robustness`).
+Seeds are held-out ones (training draws seeds from 100000 on): 0..N-1, or any list
+(:func:`harness.suites.parse_seeds`).  The grid of (path, perturbation, agent, seed) tasks goes
+through :func:`harness.grid.run_grid`: the local process pool, or a Ray cluster with
+``ray_address`` (:func:`run_robustness`).
+
+The table ranks the agents of each path and perturbation two ways (:mod:`harness.ranking`):
+within the wheel limit (an agent whose commanded wheels broke the limit it knows, on any seed
+of the cell, is run again behind the wheel-limit guard and scored so, marked "guarded") and
+raw; each with the violations of the TRUE limit and their integral, ``limit_excess``.
 """
 
 from __future__ import annotations
@@ -24,15 +30,17 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from harness.catalogue import AgentSpec, UnknownAgentError, agent_spec
 from harness.files import OutputDir, json_text, machine_description
-from harness.grid import EpisodeResult, Task, run_episode, run_grid
+from harness.grid import EpisodeResult, Task, breaks_limit, run_episode, run_grid
+from harness.ranking import RAW_NOTE, WITHIN_LIMIT_NOTE, Standing, rank
 from harness.settings import CLI_PATH_CHOICES, EvalConfig, EvaluationError, check_perturbation, resolve_path
+from harness.suites import seeds_text
 
 __all__ = [
     "DEFAULT_SCALES",
@@ -44,6 +52,7 @@ __all__ = [
     "build_robustness",
     "cell_summary",
     "default_sweep_reference",
+    "episode_values",
     "format_sweep",
     "format_table",
     "paired_difference",
@@ -59,7 +68,15 @@ __all__ = [
 #: The sweep's default scales: 0 to 2 in 9 steps.
 DEFAULT_SCALES = tuple(0.25 * i for i in range(9))
 #: The numbers each cell reports (mean and std over seeds), from the metrics or the agent's stats.
-REPORTED = ("episode_cost", "mse_position", "travel_distance", "saturated_steps", "solve_ms_median", "solve_ms_p99")
+REPORTED = (
+    "episode_cost",
+    "mse_position",
+    "travel_distance",
+    "saturated_steps",
+    "limit_excess",
+    "solve_ms_median",
+    "solve_ms_p99",
+)
 #: The table's reference: this agent (the nominal model) on the same perturbed robot and seeds.
 TABLE_REFERENCE = "MPC15"
 #: The sweep's preferred reference, when the catalogue has it.
@@ -114,7 +131,7 @@ class RobustnessConfig:
     @property
     def seeds(self) -> list[int | None]:
         """The reset seeds (None: the paper's start, seeded 0 for the plant)."""
-        return list(range(self.base.seeds)) if self.base.seeds else [None]
+        return list(self.base.seeds) if self.base.seeds else [None]
 
 
 def _resolve_agent(name: str, base: EvalConfig) -> AgentSpec | None:
@@ -174,7 +191,7 @@ def build_robustness(
             raise EvaluationError(f"the sweep scales one perturbation preset, got {len(names)}: {','.join(names)}")
         if len(sweep_scales) < 2:
             raise EvaluationError("the sweep needs at least two scales")
-        if base.seeds < 2:
+        if len(base.seeds) < 2:
             raise EvaluationError("the sweep needs --seeds N with N >= 2 (its bands are over the seeds)")
         conditions = tuple(Condition(*check_perturbation(names[0], k)) for k in dict.fromkeys(sweep_scales))
     else:
@@ -223,7 +240,8 @@ def paired_difference(values: Sequence[float], reference: Sequence[float], level
     }
 
 
-def _values(episodes: Sequence[EpisodeResult], key: str) -> list[float] | None:
+def episode_values(episodes: Sequence[EpisodeResult], key: str) -> list[float] | None:
+    """``key`` of each episode (its metrics or stats), None when one of them lacks it."""
     rows = [{**ep.metrics, **ep.stats} for ep in episodes]
     if not all(key in r for r in rows):
         return None
@@ -234,7 +252,7 @@ def cell_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
     """Mean, sample std (0 for one seed) and the per-seed values of :data:`REPORTED`."""
     out: dict[str, Any] = {"n": len(episodes), "steps": [int(ep.metrics["steps"]) for ep in episodes]}
     for key in REPORTED:
-        values = _values(episodes, key)
+        values = episode_values(episodes, key)
         if values is None:
             continue
         arr = np.array(values)
@@ -252,10 +270,19 @@ def cell_summary(episodes: Sequence[EpisodeResult]) -> dict[str, Any]:
 # --------------------------------------------------------------------------- the grid
 @dataclass(frozen=True)
 class RobustnessRun:
-    """The episodes of every cell: {(path label, condition, agent name): episodes by seed}."""
+    """The episodes of every cell: {(path label, condition, agent name): episodes by seed}.
+
+    ``guarded`` holds, for the cells whose agent commanded a wheel over the limit it knows on
+    some seed, the same episodes behind the wheel-limit guard (:func:`run_robustness`).
+    """
 
     config: RobustnessConfig
     cells: dict[tuple[str, Condition, str], list[EpisodeResult]]
+    guarded: dict[tuple[str, Condition, str], list[EpisodeResult]] = field(default_factory=dict)
+
+    def within_limit(self, key: tuple[str, Condition, str]) -> list[EpisodeResult]:
+        """The episodes a cell is scored by within the limit: guarded if its agent broke the limit, else its own."""
+        return self.guarded.get(key, self.cells[key])
 
 
 @dataclass(frozen=True)
@@ -282,41 +309,95 @@ def _run(task: Task) -> EpisodeResult:
 def _label(task: Task) -> str:
     """``"MPC15 on eight (harsh x0.5) seed 3"``: the failing task in an error message."""
     cfg = task.config
-    where = f"{task.spec.name} on {cfg.path_label} ({Condition(cfg.perturbation, cfg.perturbation_scale).label})"
+    where = f"{task.spec.label} on {cfg.path_label} ({Condition(cfg.perturbation, cfg.perturbation_scale).label})"
     return where if task.seed is None else f"{where} seed {task.seed}"
 
 
-def run_robustness(config: RobustnessConfig, progress: bool | None = None) -> RobustnessRun:
-    """Every (path, perturbation, agent, seed) episode, on the pool or on Ray (``base.ray_address``)."""
-    cells, seeds = _cells(config), config.seeds
-    items = [
-        Task(cell.spec, config.cell_config(cell.path, cell.condition), seed, False) for cell in cells for seed in seeds
+def _tasks(config: RobustnessConfig, cells: Sequence[_Cell], guarded: bool) -> list[Task]:
+    return [
+        Task(replace(cell.spec, guarded=guarded), config.cell_config(cell.path, cell.condition), seed, False)
+        for cell in cells
+        for seed in config.seeds
     ]
-    results = run_grid(_run, items, config.base.workers, progress, label=_label, ray_address=config.base.ray_address)
-    n = len(seeds)
+
+
+def run_robustness(
+    config: RobustnessConfig, progress: bool | None = None, guarded: bool | None = None
+) -> RobustnessRun:
+    """Every (path, perturbation, agent, seed) episode, on the pool or on Ray (``base.ray_address``).
+
+    Args:
+        config: the run.
+        progress: the grid's progress (:func:`harness.grid.run_grid`).
+        guarded: run the cells whose agent broke the limit it knows again behind the guard
+            (a second grid, "guarded rollouts"); None: for the table, not for the sweep.
+    """
+    cells, n = _cells(config), len(config.seeds)
+    base = config.base
+    results = run_grid(_run, _tasks(config, cells, False), base.workers, progress, _label, base.ray_address)
     out = {(cell.path[1], cell.condition, cell.spec.name): results[i * n : (i + 1) * n] for i, cell in enumerate(cells)}
-    return RobustnessRun(config, out)
+    redo = [cell for cell in cells if breaks_limit(out[(cell.path[1], cell.condition, cell.spec.name)])]
+    if not (not config.sweep if guarded is None else guarded) or not redo:
+        return RobustnessRun(config, out)
+    again = run_grid(
+        _run, _tasks(config, redo, True), base.workers, progress, _label, base.ray_address, desc="guarded rollouts"
+    )
+    fenced = {(cell.path[1], cell.condition, cell.spec.name): again[i * n : (i + 1) * n] for i, cell in enumerate(redo)}
+    return RobustnessRun(config, out, fenced)
 
 
 # --------------------------------------------------------------------------- the table
+def _paired_rows(episodes: Sequence[EpisodeResult], base: Sequence[EpisodeResult]) -> dict[str, Any]:
+    return {
+        key: paired_difference(episode_values(episodes, key) or [], episode_values(base, key) or [])
+        for key in ("episode_cost", "mse_position")
+    }
+
+
+def _standing(name: str, summary: dict[str, Any], guarded: bool) -> Standing:
+    return Standing(name, summary["episode_cost"]["mean"], guarded, summary["terminated_episodes"])
+
+
+def _rank_group(rows: list[dict[str, Any]]) -> None:
+    """Each row's rank within the limit and raw, among the rows of its path and perturbation."""
+    within = rank([_standing(r["agent"], r["guarded"] or r, r["guarded"] is not None) for r in rows])
+    raw = rank([_standing(r["agent"], r, False) for r in rows])
+    by_name = {r["agent"]: r for r in rows}
+    for order, key in ((within, "within_limit"), (raw, "raw")):
+        for k, standing in enumerate(order, start=1):
+            by_name[standing.name].setdefault("rank", {})[key] = k
+
+
 def table_document(run: RobustnessRun, command: str = "", elapsed_s: float = 0.0, run_id: str = "") -> dict[str, Any]:
-    """robustness_table.json: every cell's summary and its paired comparison with the reference."""
+    """robustness_table.json: every cell's summary, its paired comparison with the reference and its ranks.
+
+    A cell whose agent broke the limit it knows also holds ``guarded``: the summary of its
+    episodes behind the wheel-limit guard (None otherwise); ``paired_vs_reference_within_limit``
+    pairs the episodes it is scored by within the limit with the reference's; ``rank`` is its
+    place within the limit and raw among its path's and perturbation's agents.
+    """
     config, ref = run.config, run.config.reference.name
     rows = []
-    for (path, cond, name), episodes in run.cells.items():
+    groups: dict[tuple[str, Condition], list[dict[str, Any]]] = {}
+    for key, episodes in run.cells.items():
+        path, cond, name = key
         row = {"path": path, "perturbation": cond.preset, "perturbation_scale": cond.scale, "agent": name}
         row.update(cell_summary(episodes))
-        base = run.cells[(path, cond, ref)]
-        row["paired_vs_reference"] = {
-            key: paired_difference(_values(episodes, key) or [], _values(base, key) or [])
-            for key in ("episode_cost", "mse_position")
-        }
+        row["paired_vs_reference"] = _paired_rows(episodes, run.cells[(path, cond, ref)])
+        row["guarded"] = cell_summary(run.guarded[key]) if key in run.guarded else None
+        row["paired_vs_reference_within_limit"] = _paired_rows(
+            run.within_limit(key), run.within_limit((path, cond, ref))
+        )
         rows.append(row)
+        groups.setdefault((path, cond), []).append(row)
+    for group in groups.values():
+        _rank_group(group)
     return {
         "run_id": run_id,
         "kind": "robustness table",
         "reference": {"agent": ref, "perturbation": "same as the row"},
-        "seeds": config.base.seeds,
+        "seeds": len(config.base.seeds),
+        "reset_seeds": list(config.base.seeds),
         "episode_seconds": config.base.episode_seconds,
         "steps": config.base.steps,
         "paths": [label for _, label in config.paths],
@@ -354,8 +435,26 @@ def _paired(p: dict[str, Any], decimals: int) -> tuple[str, str]:
     return diff, rel
 
 
+_TABLE_HEADER = (
+    "| Rank | Agent | Episode cost | Δ cost vs {ref} [95 % CI] | Δ cost % [95 % CI] | MSE position (m²) "
+    "| Travel (m) | Violations (steps) | Limit excess (m/s·s) | Solve median (ms) | Solve p99 (ms) | Ended early |"
+)
+
+
+def _table_line(k: int, label: str, row: dict[str, Any], paired: dict[str, Any]) -> str:
+    """One ranked line from a cell's summary (its own or its guarded one) and its paired comparison."""
+    diff, rel = _paired(paired["episode_cost"], 3)
+    return (
+        f"| {k} | {label} | {_mean_std(row, 'episode_cost', 3)} | {diff} | {rel} | "
+        f"{_mean_std(row, 'mse_position', 4)} | {_mean_std(row, 'travel_distance', 3)} | "
+        f"{_mean_std(row, 'saturated_steps', 1)} | {_mean_std(row, 'limit_excess', 4)} | "
+        f"{_mean_std(row, 'solve_ms_median', 2)} | {_mean_std(row, 'solve_ms_p99', 2)} | "
+        f"{row['terminated_episodes']}/{row['n']} |"
+    )
+
+
 def format_table(doc: dict[str, Any]) -> str:
-    """The robustness tables as Markdown, one per path and perturbation."""
+    """The robustness tables as Markdown: per path and perturbation, ranked within the limit, then raw."""
     ref = doc["reference"]["agent"]
     md: list[str] = []
     groups: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
@@ -366,29 +465,30 @@ def format_table(doc: dict[str, Any]) -> str:
         if (preset, scale) not in wanted:
             continue
         title = preset if scale == 1.0 else f"{preset} at scale {scale:g}"
-        md += [
-            f"### {path}, {title}",
-            "",
-            f"| Agent | Episode cost | Δ cost vs {ref} [95 % CI] | Δ cost % [95 % CI] | MSE position (m²) "
-            "| Travel (m) | Violations (steps) | Solve median (ms) | Solve p99 (ms) | Ended early |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-        ]
-        for row in rows:
-            diff, rel = _paired(row["paired_vs_reference"]["episode_cost"], 3)
-            md.append(
-                f"| {row['agent']} | {_mean_std(row, 'episode_cost', 3)} | {diff} | {rel} | "
-                f"{_mean_std(row, 'mse_position', 4)} | {_mean_std(row, 'travel_distance', 3)} | "
-                f"{_mean_std(row, 'saturated_steps', 1)} | {_mean_std(row, 'solve_ms_median', 2)} | "
-                f"{_mean_std(row, 'solve_ms_p99', 2)} | {row['terminated_episodes']}/{row['n']} |"
-            )
-        md += ["", f"Paired with {ref} on this robot and these seeds.", ""]
+        md += [f"### {path}, {title}", ""]
+        for key, heading in (("within_limit", "Within the wheel limit"), ("raw", "Raw")):
+            md += [
+                f"{heading}:",
+                "",
+                _TABLE_HEADER.format(ref=ref),
+                "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+            ]
+            for row in sorted(rows, key=lambda r: r["rank"][key]):
+                within = key == "within_limit"
+                guarded = within and row["guarded"] is not None
+                label = Standing(row["agent"], 0.0, guarded).label
+                paired = row["paired_vs_reference_within_limit" if within else "paired_vs_reference"]
+                md.append(_table_line(row["rank"][key], label, row["guarded"] if guarded else row, paired))
+            md.append("")
+        md += [f"Paired with {ref} on this robot and these seeds.", ""]
     return "\n".join(md)
 
 
 def _setup_text(doc: dict[str, Any]) -> str:
     seeds = doc["seeds"]
+    reset = doc.get("reset_seeds", list(range(seeds)))
     start = (
-        f"{seeds} random starts (env.reset(seed=0..{seeds - 1})), mean ± sample std"
+        f"{seeds} random starts (env.reset(seed={seeds_text(tuple(reset))})), mean ± sample std"
         if seeds
         else "the paper's start (the plant drawn from seed 0)"
     )
@@ -396,10 +496,12 @@ def _setup_text(doc: dict[str, Any]) -> str:
         f"Paths {', '.join(doc['paths'])}; {start}; {doc['episode_seconds']:g} s ({doc['steps']} steps). "
         "Every number is on the true state (info['truth']): episode cost (the sum of the stage costs on the "
         "true errors), position MSE from the true errors, travel s(T) - s(0), violations = steps whose "
-        "commanded wheel speeds exceeded the TRUE wheel limit. The paired comparison is against the "
+        "commanded wheel speeds exceeded the TRUE wheel limit, limit excess = the integral over the episode of "
+        "the peak commanded wheel speed's excess over that limit (m/s x s). The paired comparison is against the "
         f"reference agent on the same robot and the same seeds: mean difference with its 95 % confidence "
         "interval (Student's t on the paired differences), and relative to the reference's mean. An episode "
-        "that left the path ended early (its cost covers fewer steps)."
+        f"that left the path ended early (its cost covers fewer steps). {WITHIN_LIMIT_NOTE} On a perturbed robot "
+        f"the guard knows only the nominal limit, so violations of the true one remain. {RAW_NOTE}"
     )
 
 
@@ -472,7 +574,7 @@ def sweep_document(run: RobustnessRun, command: str = "", elapsed_s: float = 0.0
     seeds = config.base.seeds
     setup = (
         f"Perturbation {preset!r} at scales {', '.join(f'{c.scale:g}' for c in config.conditions)}; paths "
-        f"{', '.join(label for _, label in config.paths)}; held-out seeds 0..{seeds - 1} (random starts); "
+        f"{', '.join(label for _, label in config.paths)}; held-out seeds {seeds_text(seeds)} (random starts); "
         f"{config.base.episode_seconds:g} s episodes. Cost ratio: the episode cost on the true state divided by "
         f"{config.reference.name}'s at the same scale and seed; violation rate: steps whose commanded wheel speeds "
         "exceeded the TRUE wheel limit, per step. Median and 25-75 % band over the seeds."
@@ -483,7 +585,8 @@ def sweep_document(run: RobustnessRun, command: str = "", elapsed_s: float = 0.0
         "reference": config.reference.name,
         "perturbation": preset,
         "scales": [c.scale for c in config.conditions],
-        "seeds": seeds,
+        "seeds": len(seeds),
+        "reset_seeds": list(seeds),
         "episode_seconds": config.base.episode_seconds,
         "paths": [label for _, label in config.paths],
         "agents": [s.name for s in config.base.agents],

@@ -3,8 +3,14 @@
 Starts: on the figure-eight without seeds, the paper's start (``scenario="paper"``, see
 :mod:`omr_gym.scenarios`).  On any other path without seeds, the same initial error in the
 path frame at s = 0 (x_e, y_e, theta_e of the paper's start), so runs on different paths
-begin equally far from their path.  With ``seeds = N``, N random starts drawn by
-``env.reset(seed=i)``, i = 0..N-1 (the env's random initial condition).
+begin equally far from their path.  With seeds, random starts drawn by ``env.reset(seed=i)``
+for each reset seed i (the env's random initial condition): ``seeds=N`` is i = 0..N-1, and
+:func:`harness.suites.parse_seeds` also takes ranges and lists (``"7000-7019"``, ``"3,5,9"``).
+
+Besides the catalogue's agents (:mod:`harness.catalogue`), a run evaluates any
+Stable-Baselines3 zip (``policies``, ``[NAME=]PATH``) and any Python controller
+(``controllers``, ``[NAME=]module:callable``, :mod:`harness.controllers`); each becomes an
+:class:`~harness.catalogue.AgentSpec` that worker processes rebuild from strings.
 
 A run may perturb the robot (``perturbation``, ``perturbation_scale``: the env options of
 docs/robustness.md, the same for every agent) and run its rollouts on a Ray cluster
@@ -26,6 +32,7 @@ import numpy as np
 from harness.catalogue import (
     AGENT_CHOICES,
     DEFAULT_AGENTS,
+    HISTORY,
     POLICY_MODELS,
     AgentKind,
     AgentSpec,
@@ -34,11 +41,13 @@ from harness.catalogue import (
     module_available,
     parse_saturation,
 )
-from omr_gym.config import EPISODE_SECONDS, PAPER
+from harness.controllers import parse_entry_point, split_name
+from harness.suites import parse_seeds
+from omr_gym.config import EPISODE_SECONDS, PAPER, Observation
 from omr_gym.path_spec import PathKind, UnknownPathError, make_path, parse_path_spec
 from omr_gym.paths import PATH_NAMES
 from omr_gym.perturbation import PerturbationPreset, make_perturbation
-from omr_gym.validation import non_negative_float, non_negative_int, positive_float, positive_int
+from omr_gym.validation import non_negative_float, positive_float, positive_int
 
 __all__ = [
     "CLI_PATH_CHOICES",
@@ -46,6 +55,7 @@ __all__ = [
     "EvalConfig",
     "EvaluationError",
     "build_config",
+    "check_observation",
     "check_perturbation",
     "check_ray_address",
     "load_waypoints",
@@ -76,7 +86,7 @@ class EvalConfig:
             waypoint array, m).
         path_label: the ``--path`` value: the path spec or the waypoint file.
         episode_seconds: episode length in s (the paper: 60 s).
-        seeds: 0 for the fixed start, N for N random starts.
+        seeds: the reset seeds of the random starts; empty for the fixed start.
         workers: processes for the rollouts (1 = in this process).
         notes: what was skipped or overridden, for the report.
         dt: the sampling period in s.
@@ -90,7 +100,7 @@ class EvalConfig:
     path: Any = "eight"
     path_label: str = "eight"
     episode_seconds: float = EPISODE_SECONDS
-    seeds: int = 0
+    seeds: tuple[int, ...] = ()
     workers: int = 1
     notes: tuple[str, ...] = ()
     dt: float = PAPER.dt
@@ -116,7 +126,7 @@ class EvalConfig:
     @property
     def start(self) -> str:
         """``"paper"``, ``"paper-errors"`` (the paper's initial error on another path) or ``"random"``."""
-        if self.seeds > 0:
+        if self.seeds:
             return "random"
         return "paper" if self.path_label == "eight" else "paper-errors"
 
@@ -244,28 +254,175 @@ def _available_specs(specs: list[AgentSpec], requested: list[str], notes: list[s
     return available
 
 
-def _agent_specs(
-    agents: Sequence[str] | None, horizons: Sequence[int], saturation: str | None, models_dir: FsPath, notes: list[str]
-) -> list[AgentSpec]:
-    requested = _requested_names(agents, horizons)
-    defaults = (
-        []
-        if agents is not None
-        else [*DEFAULT_AGENTS, *(n for n, f in POLICY_MODELS.items() if (models_dir / f).is_file())]
-    )
+def _saturation(saturation: str | None) -> tuple[str, float] | None:
+    """The saturation override (:func:`parse_saturation`), None when not given."""
     try:
-        override = parse_saturation(saturation) if saturation is not None else None
+        return parse_saturation(saturation) if saturation is not None else None
+    except UnknownAgentError as exc:
+        raise EvaluationError(str(exc)) from None
+
+
+def _agent_specs(
+    agents: Sequence[str] | None,
+    horizons: Sequence[int],
+    saturation: str | None,
+    models_dir: FsPath,
+    notes: list[str],
+    own: int = 0,
+) -> list[AgentSpec]:
+    """The catalogue's specs; beside ``own`` user agents, none of the defaults unless named."""
+    if isinstance(agents, str):
+        agents = agents.split(",")
+    if own and not any(a.strip() for a in agents or ()):
+        requested, defaults = [f"MPC{h}" for h in horizons], []
+    else:
+        requested = _requested_names(agents, horizons)
+        defaults = (
+            []
+            if agents is not None
+            else [*DEFAULT_AGENTS, *(n for n, f in POLICY_MODELS.items() if (models_dir / f).is_file())]
+        )
+    override = _saturation(saturation)
+    try:
         specs = [agent_spec(n, override, models_dir) for n in dict.fromkeys([*defaults, *requested])]
     except UnknownAgentError as exc:
         raise EvaluationError(str(exc)) from None
-    available = _available_specs(specs, requested, notes)
+    available = _available_specs(specs, requested, notes) if specs or not own else []
     if override is not None:
-        users = [s.name for s in available if s.kind != AgentKind.CONSTANT]
+        users = [s.name for s in available if s.kind != AgentKind.CONSTANT] + (["the user's agents"] if own else [])
         notes.append(
             f"saturation {saturation} applied to {', '.join(users) or 'no agent'}; "
             "NC/VC/VS/TP keep the strategy that defines them"
         )
     return available
+
+
+_OBSERVATION_CHOICES = ", ".join(o.value for o in Observation)
+
+
+def check_observation(observation: Any) -> str | None:
+    """The ``--observation`` variant (None: not given).
+
+    Raises:
+        EvaluationError: an unknown variant, naming the valid ones.
+    """
+    if observation is None:
+        return None
+    try:
+        return Observation.parse(observation).value
+    except ValueError:
+        raise EvaluationError(f"unknown observation {observation!r}; valid choices: {_OBSERVATION_CHOICES}") from None
+
+
+def _zip_observation(path: FsPath, observation: str | None, option: str) -> str | None:
+    """The variant a zip without the project's metadata is read with (None: the metadata's).
+
+    Its observation space says it (:func:`agents.loading.inspect_zip`); ``--observation`` must
+    agree, and decides only where the size fits two readings (``"extended+history"`` with or
+    without the design constants: with it, the commands only).
+
+    Raises:
+        EvaluationError: a zip that is not an SB3 save of a supported algorithm, spaces that do
+            not fit the env, or an ``--observation`` that does not fit (one line).
+    """
+    from agents.loading import UnrecordedDesignError, inspect_zip  # SB3: only reading a zip's spaces
+    from agents.model_files import read_zip
+
+    try:
+        if read_zip(path)[1] is not None:
+            inspect_zip(path)  # the metadata decides; the checks still run here
+            return None
+        try:
+            checked = inspect_zip(path)
+        except UnrecordedDesignError as exc:
+            if observation != HISTORY:
+                raise EvaluationError(
+                    f"{option}: {path} has no project metadata and its {exc.size} observation values fit two "
+                    f"readings ('{HISTORY}' with or without the design constants): pass --observation {HISTORY} for "
+                    f"the extended observation and the last {exc.size - 10} commands sent"
+                ) from None
+            checked = inspect_zip(path, HISTORY, design_context=False)
+    except (OSError, ValueError) as exc:
+        if isinstance(exc, EvaluationError):
+            raise
+        raise EvaluationError(f"{option}: {' '.join(str(exc).split())}") from None
+    if observation is not None and observation != checked.observation:
+        raise EvaluationError(
+            f"{option}: --observation {observation} does not fit: the zip's policy observes {checked.size} values, "
+            f"the {checked.observation!r} observation (drop --observation)"
+        )
+    return checked.observation
+
+
+def _policy_specs(
+    texts: Sequence[str], override: tuple[str, float] | None, observation: str | None, absolute: bool
+) -> list[AgentSpec]:
+    """An AgentSpec per ``[NAME=]PATH`` (the name defaults to the file's stem)."""
+    sat, share = override or ("clip", 0.5)
+    specs = []
+    for text in texts:
+        name, where = split_name(text)
+        option = f"--policy {text}"
+        if not where:
+            raise EvaluationError(f"--policy takes [NAME=]PATH to a Stable-Baselines3 zip, got {text!r}")
+        path = FsPath(where)
+        if not path.is_file():
+            what = "is not a file" if path.exists() else "does not exist"
+            raise EvaluationError(f"{option}: {where!r} {what}; --policy takes a Stable-Baselines3 zip")
+        variant = _zip_observation(path, observation, option)
+        model = str(path.resolve() if absolute else path)
+        specs.append(AgentSpec(name or path.stem, AgentKind.POLICY.value, sat, share, model=model, observation=variant))
+    return specs
+
+
+def _live_spec(agent: Any, observation: str, sat: str, share: float) -> AgentSpec:
+    """A controller object or factory passed from Python (run in this process only)."""
+    if callable(getattr(agent, "act", None)) and callable(getattr(agent, "reset", None)):
+        name, factory = type(agent).__name__, (lambda: agent)
+    elif callable(agent):
+        name, factory = getattr(agent, "__name__", type(agent).__name__), agent
+    else:
+        raise EvaluationError(
+            f"a controller must be 'module:callable', a controller object (reset() and act(obs, info)) or a "
+            f"factory returning one, got a {type(agent).__name__}"
+        )
+    return AgentSpec(name, AgentKind.CONTROLLER.value, sat, share, observation=observation, factory=factory)
+
+
+def _controller_specs(
+    items: Sequence[Any], override: tuple[str, float] | None, observation: str | None
+) -> list[AgentSpec]:
+    """An AgentSpec per ``[NAME=]module:callable`` (the name defaults to the callable's) or live object."""
+    sat, share = override or ("clip", 0.5)
+    variant = observation or Observation.ERRORS.value
+    specs = []
+    for item in items:
+        if not isinstance(item, str):
+            specs.append(_live_spec(item, variant, sat, share))
+            continue
+        name, entry = split_name(item)
+        try:
+            _, attr = parse_entry_point(entry)
+        except ValueError as exc:
+            raise EvaluationError(f"--agent: {exc}") from None
+        parts = attr.split(".")
+        default = parts[-2] if len(parts) > 1 and parts[-1] == "from_env" else parts[-1]
+        specs.append(
+            AgentSpec(name or default, AgentKind.CONTROLLER.value, sat, share, observation=variant, entry_point=entry)
+        )
+    return specs
+
+
+def _unique_names(specs: Sequence[AgentSpec]) -> None:
+    """Refuse two agents of one name (case-insensitive): their results would share a column."""
+    seen: dict[str, str] = {}
+    for spec in specs:
+        key = spec.name.upper()
+        if key in seen:
+            raise EvaluationError(
+                f"two agents are named {spec.name!r}; name them: --policy NAME=PATH, --agent NAME=module:callable"
+            )
+        seen[key] = spec.name
 
 
 def check_perturbation(preset: Any, scale: Any) -> tuple[str, float]:
@@ -311,13 +468,16 @@ def build_config(
     path: str = "eight",
     saturation: str | None = None,
     horizons: Sequence[int] = (),
-    seeds: int = 0,
+    seeds: Any = 0,
     episode_seconds: float = EPISODE_SECONDS,
     workers: int = 1,
     models_dir: str | os.PathLike[str] = "models",
     perturbation: str = "nominal",
     perturbation_scale: float = 1.0,
     ray_address: str | None = None,
+    policies: Sequence[str] = (),
+    controllers: Sequence[Any] = (),
+    observation: str | None = None,
 ) -> EvalConfig:
     """Validate every setting and return the run's :class:`EvalConfig`.
 
@@ -326,23 +486,38 @@ def build_config(
             paper's columns, FS, and PPO / BC when their model files exist in
             ``models_dir``; in the default set MPC columns are skipped (with a note) while
             ``agents.mpc`` is not installed, PPO / BC while ``agents.policy`` is not.
-            Agents named explicitly must be available.
+            Agents named explicitly must be available.  With ``policies`` or ``controllers``
+            and no ``agents``, no catalogue agent but the ``horizons``' MPCs.
         path: a path spec (a name, ``circle:R``, ``line:L``) or a waypoint file.
-        saturation: the strategy for MPC / FS / PPO / BC (:func:`parse_saturation`).
+        saturation: the strategy for MPC / FS / PPO / BC and the user's agents
+            (:func:`parse_saturation`).
         horizons: extra MPC horizons in steps (adds MPC<h> columns).
-        seeds: 0 for the paper's start, N for N random starts.
+        seeds: the random starts' reset seeds (:func:`harness.suites.parse_seeds`: N for
+            0..N-1, ``"A-B"``, ``"a,b,c"`` or a sequence); 0 for the paper's start.
         episode_seconds: the episode's length in s.
         workers: processes for the rollouts.
         models_dir: the folder of ``ppo_omr.zip`` and ``bc_omr.zip``.
         perturbation: the env's perturbation preset for every agent (docs/robustness.md).
         perturbation_scale: the factor on the preset's ranges (>= 0).
         ray_address: a Ray cluster for the rollouts (:func:`check_ray_address`).
+        policies: Stable-Baselines3 zips, ``[NAME=]PATH`` (the column is NAME, default the
+            file's stem); a zip without the project's metadata is read off its spaces.
+        controllers: Python controllers, ``[NAME=]module:callable``
+            (:mod:`harness.controllers`; the column defaults to the callable's name); from
+            Python also a controller object or a factory, run in this process only
+            (``workers=1``, no Ray).
+        observation: the variant of the zips without metadata whose spaces do not say it,
+            and of the controllers' env (default ``"errors"``).
 
     Raises:
-        EvaluationError: a bad setting, in one line naming the valid choices.
+        EvaluationError: a bad setting, in one line naming the valid choices (a zip is read
+            here; :func:`harness.grid.check_agents` then tries every user agent on the env).
     """
     seconds = _check(positive_float, episode_seconds, "episode seconds must be a positive number of seconds")
-    n_seeds = _check(non_negative_int, seeds, "seeds must be a non-negative integer (0 = the paper's start)")
+    try:
+        reset_seeds = parse_seeds(seeds)
+    except ValueError as exc:
+        raise EvaluationError(str(exc)) from None
     n_workers = _check(positive_int, workers, "workers must be a positive integer")
     steps = [_check(positive_int, h, "MPC horizons must be positive integers (steps)") for h in horizons]
     preset, scale = check_perturbation(perturbation, perturbation_scale)
@@ -350,8 +525,16 @@ def build_config(
     notes: list[str] = []
     # Ray's workers do not run in this folder: they get the model files by absolute name.
     models = FsPath(models_dir).resolve() if address is not None else FsPath(models_dir)
-    specs = _agent_specs(agents, steps, saturation, models, notes)
+    variant = check_observation(observation)
+    own = len(policies) + len(controllers)
+    specs = _agent_specs(agents, steps, saturation, models, notes, own)
+    override = _saturation(saturation)
+    specs += _policy_specs(policies, override, variant, address is not None)
+    specs += _controller_specs(controllers, override, variant)
+    _unique_names(specs)
+    if any(s.factory is not None for s in specs) and (n_workers != 1 or address is not None):
+        raise EvaluationError("controller objects run in this process: pass workers=1 and no ray_address")
     env_path, label = resolve_path(path)
     return EvalConfig(
-        tuple(specs), env_path, label, seconds, n_seeds, n_workers, tuple(notes), PAPER.dt, preset, scale, address
+        tuple(specs), env_path, label, seconds, reset_seeds, n_workers, tuple(notes), PAPER.dt, preset, scale, address
     )

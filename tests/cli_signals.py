@@ -13,6 +13,7 @@ output, the processes still alive and what is left in ``TMPDIR``.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -284,6 +285,15 @@ def untouched(out: Path) -> None:
     """The output folder holds the earlier run's results.json only, unchanged."""
     assert sorted(p.name for p in out.iterdir()) == ["results.json"]
     assert (out / "results.json").read_text() == EARLIER
+
+
+#: A plain progress line of a grid (harness.grid.Progress), printed every few seconds off a terminal.
+PROGRESS_LINE = re.compile(r"^(guarded )?rollouts \d+/\d+, \d+ s(, ~\d+ s left)?$")
+
+
+def messages(stderr: str) -> list[str]:
+    """The lines of ``stderr`` without the grid's progress lines."""
+    return [ln for ln in stderr.strip().splitlines() if not PROGRESS_LINE.match(ln)]
 
 
 def reason(signum: int) -> str:

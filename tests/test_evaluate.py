@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_signals import HAS_PROC, check_stopped, evaluate_run, reason, untouched, wait_for_moment
+from cli_signals import HAS_PROC, check_stopped, evaluate_run, messages, reason, untouched, wait_for_moment
 
 from harness.catalogue import AgentSpec
 from harness.files import OutputDir, OutputDirError, check_output_dir
@@ -33,8 +33,11 @@ HAS_MPC = importlib.util.find_spec("agents.mpc") is not None
 needs_signals = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="needs /proc and POSIX signals")
 
 
-def run_cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, str(SCRIPT), *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+def run_cli(*args: str, cwd: Path = ROOT, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    environ = {**os.environ, **(env or {})}
+    return subprocess.run(
+        [sys.executable, str(SCRIPT), *args], cwd=cwd, capture_output=True, text=True, timeout=300, env=environ
+    )
 
 
 def test_cli_runs_this_checkout():
@@ -147,7 +150,11 @@ BAD_INPUTS = [
     (["--saturation", "priority:1.5"], "bad saturation 'priority:1.5'; valid choices"),
     (["--saturation", "priority:nan"], "bad saturation 'priority:nan'; valid choices"),
     (["--saturation", "clip:0.5"], "bad saturation 'clip:0.5'; valid choices"),
-    (["--seeds", "1.5"], "argument --seeds: invalid int value"),
+    (["--seeds", "1.5"], "seeds must be a non-negative integer N (the reset seeds 0..N-1"),
+    (["--seeds", "5-2"], "an inclusive range A-B with A <= B, or a list a,b,c of distinct non-negative integers"),
+    (["--seeds", "x"], "seeds must be a non-negative integer N (the reset seeds 0..N-1; 0: the paper's start)"),
+    (["--seeds", "3,5,3"], "got '3,5,3' (a seed listed twice)"),
+    (["--seeds", "3,,5"], "got '3,,5'"),
     (["--workers", "0"], "workers must be a positive integer"),
     (["--workers", "-1"], "workers must be a positive integer"),
     (["--horizon", "0"], "MPC horizons must be positive integers"),
@@ -290,7 +297,7 @@ def test_evaluate_stops_at_once_with_its_workers_and_compilers(tmp_path, moment,
     run.signal(signum, group)
     stopped = run.stopped()
     check_stopped(stopped, signum, line=None)
-    (line,) = stopped.stderr.strip().splitlines()
+    (line,) = messages(stopped.stderr)
     # During the imports the stop lands before the run, which says what it wrote.
     expected = f"evaluate.py: {reason(signum)}"
     assert line in (expected, f"{expected}; nothing written"), stopped.describe()
@@ -314,34 +321,50 @@ def test_a_second_ctrl_c_changes_neither_the_status_nor_the_message(tmp_path):
         pass
     stopped = run.stopped()
     check_stopped(stopped, signal.SIGINT, "evaluate.py: interrupted; nothing written")
-    assert len(stopped.stderr.strip().splitlines()) == 1, stopped.describe()
+    assert len(messages(stopped.stderr)) == 1, stopped.describe()
     untouched(out)
 
 
-@pytest.mark.skipif(not (HAS_MPC and importlib.util.find_spec("stable_baselines3")), reason="needs the MPC and SB3")
+FLAKY = """
+class Flaky:
+    \"\"\"u_ref for five steps, then an exception: it passes the one-step check and fails in the grid.\"\"\"
+
+    def __init__(self):
+        self.steps = 0
+
+    def reset(self):
+        self.steps = 0
+
+    def act(self, obs, info):
+        self.steps += 1
+        if self.steps > 5:
+            raise RuntimeError("flaky controller gave up")
+        return 0.2
+"""
+
+
+@pytest.mark.skipif(not HAS_MPC, reason="agents.mpc is not installed")
 def test_a_failing_rollout_stops_the_others_with_one_line(tmp_path):
-    models = tmp_path / "models"
-    models.mkdir()
-    (models / "ppo_omr.zip").write_text("not a zip\n")  # exists, so it passes the checks; loading fails
+    (tmp_path / "flaky_agents.py").write_text(FLAKY)
     t0 = time.monotonic()
     proc = run_cli(
-        "--agents",
-        "PPO,MPC15",
-        "--models",
-        str(models),
+        "--agent",
+        "flaky_agents:Flaky",  # scored beside MPC15, the reference: its 20 episodes queued after Flaky's
         "--workers",
         "2",
         "--seeds",
         "20",
-        "--no-plots",
         "--out",
         str(tmp_path / "out"),
+        env={"PYTHONPATH": str(tmp_path)},
     )
     assert time.monotonic() - t0 < 60  # the 20 MPC15 episodes alone take longer
-    assert proc.returncode == 1
-    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1, proc.stderr
+    lines = messages(proc.stderr)
     assert len(lines) == 1 and re.fullmatch(
-        r"evaluate.py: error: rollout PPO seed \d+ failed: ValueError: .*is not a zip file.*; nothing written", lines[0]
+        r"evaluate.py: error: rollout Flaky on eight \(nominal\) seed \d+ failed: "
+        r"RuntimeError: flaky controller gave up; nothing written",
+        lines[0],
     ), proc.stderr
     assert not (tmp_path / "out").exists()
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from cli_signals import messages
 from scipy import stats
 
 import omr_gym  # noqa: F401
@@ -35,9 +36,14 @@ HAS_RAY = importlib.util.find_spec("ray") is not None
 HAS_MPC = importlib.util.find_spec("agents.mpc") is not None
 
 
-def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+def run_cli(*args: str, timeout: float = 300, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, str(SCRIPT), *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+        [sys.executable, str(SCRIPT), *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
     )
 
 
@@ -364,7 +370,7 @@ def test_ctrl_c_on_ray_exits_130_and_writes_nothing(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert time.monotonic() - t0 < 30
     assert proc.returncode == 130, err
-    assert err.strip().splitlines() == ["evaluate.py: interrupted; nothing written"]
+    assert messages(err) == ["evaluate.py: interrupted; nothing written"]
     assert sorted(p.name for p in out.iterdir()) == ["results.json"]
     assert (out / "results.json").read_text() == '{"earlier": true}\n'
 
@@ -403,19 +409,25 @@ def test_cli_table1_on_a_local_ray_instance_matches_the_pool(tmp_path):
 
 @pytest.mark.slow  # a private Ray instance: about 8 s
 @pytest.mark.timeout(240)
-@pytest.mark.skipif(
-    not (HAS_RAY and importlib.util.find_spec("stable_baselines3")), reason="needs ray (the [cluster] extra) and SB3"
-)
+@pytest.mark.skipif(not HAS_RAY, reason="ray is not installed (the [cluster] extra)")
 def test_a_failing_rollout_on_ray_exits_1_with_one_line(tmp_path):
-    models = tmp_path / "models"
-    models.mkdir()
-    (models / "ppo_omr.zip").write_text("not a zip\n")  # exists, so it passes the checks; loading fails
+    # A controller that passes the one-step check before the grid and fails in it, imported by the Ray workers.
+    (tmp_path / "flaky_agents.py").write_text(
+        "class Flaky:\n"
+        "    steps = 0\n"
+        "    def reset(self):\n        self.steps = 0\n"
+        "    def act(self, obs, info):\n"
+        "        self.steps += 1\n"
+        "        if self.steps > 5:\n            raise RuntimeError('flaky controller gave up')\n"
+        "        return 0.2\n"
+    )
     proc = run_cli(
-        "--agents", "PPO,VC", "--models", str(models), "--seeds", "4", "--episode-seconds", "1",
+        "--agent", "flaky_agents:Flaky", "--agents", "VC", "--seeds", "4", "--episode-seconds", "1",
         "--ray-address", "local", "--workers", "2", "--no-plots", "--out", str(tmp_path / "out"),
+        env={"PYTHONPATH": str(tmp_path)},
     )  # fmt: skip
     assert proc.returncode == 1, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("evaluate.py: error: rollout PPO seed "), proc.stderr
-    assert "is not a zip file" in lines[0] and lines[0].endswith("; nothing written")
+    lines = messages(proc.stderr)
+    assert len(lines) == 1 and lines[0].startswith("evaluate.py: error: rollout Flaky on eight "), proc.stderr
+    assert "RuntimeError: flaky controller gave up" in lines[0] and lines[0].endswith("; nothing written")
     assert not (tmp_path / "out").exists()

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
-from cli_signals import GRID, HAS_PROC, ROOT, CliRun, check_stopped, evaluate_run
+from cli_signals import GRID, HAS_PROC, ROOT, CliRun, check_stopped, evaluate_run, messages
 
 from harness import files
 from harness.files import KEPT_PREFIX, STAGING_PREFIX, OutputDir, PublishError
@@ -234,7 +234,7 @@ def test_a_full_output_disk_exits_1_with_one_line_and_keeps_the_results(tmp_path
         _umount(out)
     assert done.returncode == 1, done.stderr
     (kept,) = tmp.glob(f"{KEPT_PREFIX}*")
-    (line,) = done.stderr.strip().splitlines()
+    (line,) = messages(done.stderr)
     assert line.startswith(f"evaluate.py: error: cannot write the run's files to {str(out)!r} (")
     assert line.endswith(f"No space left on device); the 5 files are kept in {kept}")
     assert json.loads((kept / "results.json").read_text())["agents"].keys() == {"NC", "VC"}
