@@ -24,32 +24,41 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from harness.baselines import (  # noqa: E402
-    EVAL_EPISODES,
-    EVALUATIONS,
-    cached_mpc_reference,
-    checkpoints,
-    evaluate_controller,
-    plot_learning_curves,
-    ranking_table,
-    seed_table,
-    selected_model,
-    table,
-    train,
-    train_seed,
-)
-from harness.zoo import load_agent, recipe_hyperparams  # noqa: E402
-from omr_gym.hyperparams import recipe  # noqa: E402
+from harness.signals import run_cli  # noqa: E402  the standard library only: installed before the heavy imports
 
 
 def _digest(algo: str, args: argparse.Namespace) -> str:
     """The recipe's and the validation's fingerprint: runs of another recipe or protocol are not reused."""
+    from omr_gym.hyperparams import recipe
+
     protocol = f"evaluations={args.evaluations},episodes={args.eval_episodes}".encode()
     return hashlib.sha256(recipe(algo).read_bytes() + protocol).hexdigest()[:12]
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Train what is missing, evaluate it, print the table and draw the learning curves."""
+def main(argv: list[str] | None = None) -> int:
+    """Train what is missing, evaluate it, print the table and draw the learning curves.
+
+    Run under :func:`harness.signals.run_cli`: SIGINT or SIGTERM stops the training in
+    progress (its process group, :func:`harness.baselines.run_tied`) and exits 130 / 143;
+    what results.json holds is the runs finished before.
+    """
+    # NumPy, Gymnasium, SB3: imported after the signal handling is installed
+    from harness.baselines import (
+        EVAL_EPISODES,
+        EVALUATIONS,
+        cached_mpc_reference,
+        checkpoints,
+        evaluate_controller,
+        plot_learning_curves,
+        ranking_table,
+        seed_table,
+        selected_model,
+        table,
+        train,
+        train_seed,
+    )
+    from harness.zoo import load_agent, recipe_hyperparams
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3"])
     parser.add_argument("--seeds", type=int, default=3, help="seed indices 0..n-1 (rl-zoo3 seeds 1000, 2000, ...)")
@@ -120,7 +129,8 @@ def main(argv: list[str] | None = None) -> None:
     print()
     print(seed_table(selected, reference))
     plot_learning_curves(selected, reference, args.figure)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    run_cli("baselines.py", main)

@@ -2,7 +2,8 @@
 
 ``python benchmarks/baselines.py`` regenerates ``docs/baselines.md`` and
 ``docs/figures/baselines_*.png`` from this module.  Each run is the documented rl-zoo3 command
-(``python -m rl_zoo3.train ... --conf-file <shipped recipe>``) in a subprocess, with
+(``python -m rl_zoo3.train ... --conf-file <shipped recipe>``) in a child process that dies
+with this one (:func:`run_tied`: SIGINT, SIGTERM, even SIGKILL of the caller end it), with
 checkpoints every ``save_freq`` steps; the checkpoints give the learning curve (the paper
 scenario's cost as a ratio to MPC15's), the final model (or, with validation during
 training, rl-zoo3's best model: :func:`selected_model`) gives the table: the paper scenario
@@ -24,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -36,7 +38,9 @@ import gymnasium as gym
 import numpy as np
 
 from agents.constant import ConstantSpeedAgent
+from agents.tied import start_tied
 from harness.ranking import RAW_NOTE, WITHIN_LIMIT_NOTE, Standing, rank
+from harness.signals import STOP_SIGNALS
 from harness.suites import HELD_OUT_PATHS, HELD_OUT_SEEDS
 from harness.zoo import eval_env_kwargs_args, run_directory
 from omr_gym import ENV_ID
@@ -60,6 +64,7 @@ __all__ = [
     "plot_learning_curves",
     "ranking_table",
     "ratios",
+    "run_tied",
     "saturated_fraction",
     "seed_table",
     "selected_model",
@@ -70,6 +75,8 @@ __all__ = [
 
 #: The observation variant the shipped recipes train on.
 OBSERVATION = "extended"
+#: Seconds between two looks at a training's end (an interrupt that is not a signal ends the wait).
+POLL_SECONDS = 0.5
 #: Episodes per validation of :func:`train` (rl-zoo3's ``--eval-episodes``).
 EVAL_EPISODES = 20
 #: Validations per run in ``benchmarks/baselines.py`` (``--eval-freq`` = budget / this).
@@ -251,11 +258,30 @@ def train(
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
     start = time.perf_counter()
-    result = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
+    returncode, output = run_tied(cmd, cwd=root, env=env)
     elapsed = time.perf_counter() - start
-    if result.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stdout[-2000:]}\n{result.stderr[-3000:]}")
+    if returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed (exit status {returncode}):\n{output[-5000:]}")
     return Run(algo, seed, steps, run_directory(log_folder, algo), elapsed)
+
+
+def run_tied(cmd: Sequence[str], **popen: Any) -> tuple[int, str]:
+    """Run ``cmd`` as a child that dies with this process; (its exit status, its output and errors).
+
+    The child is :func:`agents.tied.start_tied`'s: killed with its process group when this
+    process ends without stopping it (SIGKILL included), and killed at once by any exception
+    while it runs, so that SIGINT or SIGTERM under :func:`harness.signals.run_cli`
+    (``benchmarks/baselines.py``) stops the training with the command line.
+
+    Raises:
+        KeyboardInterrupt: a stop signal ended the child (it was sent to the process group).
+    """
+    child = start_tied(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **popen)
+    output = child.communicate(POLL_SECONDS).decode(errors="replace")
+    stopped_by = child.signal_of_end()
+    if stopped_by in STOP_SIGNALS:
+        raise KeyboardInterrupt(f"the training was stopped by {signal.Signals(stopped_by).name}")
+    return int(child.proc.returncode), output
 
 
 def selected_model(folder: str | os.PathLike[str]) -> Path:

@@ -369,3 +369,38 @@ def test_a_local_ray_instance_ends_with_evaluate(tmp_path, signum):
         assert stopped.alive == [], stopped.describe()
         assert stopped.tmp_left == ["ray"], stopped.describe()  # Ray's session logs only
     assert not out.exists()
+
+
+# --------------------------------------------------------------------------- benchmarks/baselines.py
+def _baselines_run(tmp_path: Path) -> CliRun:
+    """benchmarks/baselines.py training PPO, up to the rl-zoo3 child running (MPC15's cache given)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "mpc15.json").write_text('{"constant_guarded": {}}\n')  # the cache: no MPC episodes to run first
+    args = ["--algos", "ppo", "--seeds", "1", "--steps", "ppo=1000000", "--out", str(out)]
+    run = CliRun("benchmarks/baselines.py", args, tmp_path / "tmp")
+    run.wait_for(lambda: run.printed("training ppo") and bool(run.workers()), "the rl-zoo3 training running")
+    return run
+
+
+@needs_proc
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_ends_the_baselines_training_with_its_command_line(tmp_path, signum):
+    run = _baselines_run(tmp_path)
+    run.signal(signum, group=False)  # the parent only: the training runs in a process group of its own
+    stopped = run.stopped()
+    check_stopped(
+        stopped, signum, "baselines.py: " + ("interrupted" if signum == signal.SIGINT else "terminated (SIGTERM)")
+    )
+
+
+@needs_proc
+@pytest.mark.timeout(180)
+def test_the_baselines_training_dies_with_a_killed_command_line(tmp_path):
+    run = _baselines_run(tmp_path)
+    run.signal(signal.SIGKILL, group=False)
+    time.sleep(3.0)
+    stopped = run.stopped()
+    assert stopped.returncode == -signal.SIGKILL
+    assert stopped.alive == [], stopped.describe()
