@@ -52,6 +52,7 @@ __all__ = [
     "build_robustness",
     "cell_summary",
     "default_sweep_reference",
+    "document_markdown",
     "episode_values",
     "format_sweep",
     "format_table",
@@ -505,16 +506,21 @@ def _setup_text(doc: dict[str, Any]) -> str:
     )
 
 
-def _document_md(title: str, body: str, doc: dict[str, Any]) -> str:
-    md = [f"# {title}", "", _setup_text(doc) if doc["kind"] == "robustness table" else doc["setup"], "", body]
+def document_markdown(title: str, setup: str, body: str, doc: dict[str, Any], json_name: str = "the JSON file") -> str:
+    """A report's Markdown: the title, the setup, the tables, then the notes, command, machine and run id of ``doc``."""
+    md = [f"# {title}", "", setup, "", body]
     if doc["notes"]:
         md += ["Notes:", "", *(f"- {n}" for n in doc["notes"]), ""]
     if doc["command"]:
         md.append(f"Command: `{doc['command']}`")
     md.append(f"Machine: {doc['machine']}; the rollouts took {doc['elapsed_s']:.1f} s.")
     if doc["run_id"]:
-        md.append(f"Run: `{doc['run_id']}` (the same id as in the JSON file).")
+        md.append(f"Run: `{doc['run_id']}` (the same id as in {json_name}).")
     return "\n".join([*md, ""])
+
+
+def _document_md(title: str, body: str, doc: dict[str, Any]) -> str:
+    return document_markdown(title, _setup_text(doc) if doc["kind"] == "robustness table" else doc["setup"], body, doc)
 
 
 def write_table(

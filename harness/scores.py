@@ -32,7 +32,14 @@ from harness.controllers import split_name
 from harness.files import OutputDir, json_text, machine_description
 from harness.grid import GUARD_STEPS, EpisodeResult, aggregate, breaks_limit, check_agents
 from harness.ranking import RAW_NOTE, WITHIN_LIMIT_NOTE, Standing, rank
-from harness.robustness import RobustnessConfig, RobustnessRun, build_robustness, paired_difference, run_robustness
+from harness.robustness import (
+    RobustnessConfig,
+    RobustnessRun,
+    build_robustness,
+    document_markdown,
+    paired_difference,
+    run_robustness,
+)
 from harness.settings import EvalConfig, EvaluationError, build_config
 from harness.suites import SUITES, Suite, seeds_text, suite
 from omr_gym.config import EPISODE_SECONDS
@@ -313,15 +320,9 @@ def _setup(doc: dict[str, Any]) -> str:
 
 def scores_markdown(doc: dict[str, Any]) -> str:
     """scores.md: the title, the setup, both rankings, the notes, the command, the machine and the run id."""
-    md = ["# Scores: agents ranked within the wheel limit and raw", "", _setup(doc), "", format_scores(doc)]
-    if doc["notes"]:
-        md += ["Notes:", "", *(f"- {n}" for n in doc["notes"]), ""]
-    if doc["command"]:
-        md.append(f"Command: `{doc['command']}`")
-    md.append(f"Machine: {doc['machine']}; the rollouts took {doc['elapsed_s']:.1f} s.")
-    if doc["run_id"]:
-        md.append(f"Run: `{doc['run_id']}` (the same id as in results.json).")
-    return "\n".join([*md, ""])
+    return document_markdown(
+        "Scores: agents ranked within the wheel limit and raw", _setup(doc), format_scores(doc), doc, SCORES_FILES[0]
+    )
 
 
 def write_scores(

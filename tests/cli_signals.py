@@ -31,6 +31,20 @@ COMPILER_NAMES = frozenset({"cc", "gcc", "cc1", "as", "collect2", "ld"})
 POLL = 0.02  # s between two looks at /proc
 
 
+def run_evaluate(
+    *args: str, cwd: Path = ROOT, env: dict[str, str] | None = None, timeout: float = 600
+) -> subprocess.CompletedProcess:
+    """``python evaluate.py <args>`` to its end (``env``: more environment variables)."""
+    return subprocess.run(
+        [sys.executable, str(ROOT / "evaluate.py"), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
+
+
 def _stat(pid: int) -> tuple[str, int, int] | None:
     """(comm, parent pid, start time in clock ticks) of a process, None if it is gone."""
     try:

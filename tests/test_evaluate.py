@@ -16,7 +16,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_signals import HAS_PROC, check_stopped, evaluate_run, messages, reason, untouched, wait_for_moment
+from cli_signals import (
+    HAS_PROC,
+    check_stopped,
+    evaluate_run,
+    messages,
+    reason,
+    run_evaluate,
+    untouched,
+    wait_for_moment,
+)
 
 from harness.catalogue import AgentSpec
 from harness.files import OutputDir, OutputDirError, check_output_dir
@@ -31,13 +40,6 @@ SCRIPT = ROOT / "evaluate.py"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 HAS_MPC = importlib.util.find_spec("agents.mpc") is not None
 needs_signals = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="needs /proc and POSIX signals")
-
-
-def run_cli(*args: str, cwd: Path = ROOT, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    environ = {**os.environ, **(env or {})}
-    return subprocess.run(
-        [sys.executable, str(SCRIPT), *args], cwd=cwd, capture_output=True, text=True, timeout=300, env=environ
-    )
 
 
 def test_cli_runs_this_checkout():
@@ -61,7 +63,7 @@ def run_id_of(out: Path) -> tuple[str, str]:
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval") / "out"
-    proc = run_cli("--agents", "NC,VC,TP50", "--episode-seconds", "3", "--out", str(out))
+    proc = run_evaluate("--agents", "NC,VC,TP50", "--episode-seconds", "3", "--out", str(out))
     return proc, out
 
 
@@ -95,7 +97,7 @@ def test_cli_writes_json_table_and_figures(short_run):
 
 def test_cli_seeds_report_mean_and_std(tmp_path):
     out = tmp_path / "seeds"
-    proc = run_cli(
+    proc = run_evaluate(
         "--agents", "FS", "--seeds", "3", "--episode-seconds", "2", "--no-plots", "--workers", "2", "--out", str(out)
     )
     assert proc.returncode == 0, proc.stderr
@@ -113,7 +115,7 @@ def test_cli_waypoint_file(tmp_path):
     wp = tmp_path / "loop.csv"
     np.savetxt(wp, np.column_stack([1.5 * np.cos(t), np.sin(t)]), delimiter=",")
     out = tmp_path / "wp"
-    proc = run_cli("--agents", "VS", "--path", str(wp), "--episode-seconds", "2", "--no-plots", "--out", str(out))
+    proc = run_evaluate("--agents", "VS", "--path", str(wp), "--episode-seconds", "2", "--no-plots", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "results.json").read_text())
     assert doc["path"] == str(wp) and doc["scenario"] == "paper-errors"
@@ -122,7 +124,9 @@ def test_cli_waypoint_file(tmp_path):
 
 def test_cli_takes_the_env_s_sized_path_specs(tmp_path):
     out = tmp_path / "circle"
-    proc = run_cli("--agents", "VC", "--path", "circle:0.8", "--episode-seconds", "2", "--no-plots", "--out", str(out))
+    proc = run_evaluate(
+        "--agents", "VC", "--path", "circle:0.8", "--episode-seconds", "2", "--no-plots", "--out", str(out)
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "results.json").read_text())
     assert doc["path"] == "circle:0.8" and doc["scenario"] == "paper-errors"
@@ -178,7 +182,7 @@ def test_bad_input_exits_nonzero_without_output(tmp_path, args, message):
     args = [a.format(tmp=tmp_path) for a in args]
     if "--agents" not in args:
         args += ["--agents", "NC"]
-    proc = run_cli(*args, "--out", str(out))
+    proc = run_evaluate(*args, "--out", str(out))
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and message in lines[0], proc.stderr
@@ -197,7 +201,7 @@ def test_bad_out_exits_2_before_any_rollout(tmp_path, value, message):
     (tmp_path / "a-file").write_text("keep me\n")
     t0 = time.monotonic()
     # MPC15 over 20 seeds would take minutes: the refusal comes before any rollout.
-    proc = run_cli("--agents", "NC", "--seeds", "20", "--out", value.format(tmp=tmp_path), cwd=tmp_path)
+    proc = run_evaluate("--agents", "NC", "--seeds", "20", "--out", value.format(tmp=tmp_path), cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and message.format(tmp=tmp_path) in lines[0], proc.stderr
@@ -212,7 +216,7 @@ def test_unwritable_out_is_refused_before_any_rollout(tmp_path):
         pytest.skip("no read-only folder to test with")
     with pytest.raises(OutputDirError, match="is not writable"):
         check_output_dir(ro)
-    proc = run_cli("--agents", "NC", "--out", str(ro))
+    proc = run_evaluate("--agents", "NC", "--out", str(ro))
     assert proc.returncode == 2 and "is not writable" in proc.stderr and proc.stderr.count("\n") == 1
 
 
@@ -347,7 +351,7 @@ class Flaky:
 def test_a_failing_rollout_stops_the_others_with_one_line(tmp_path):
     (tmp_path / "flaky_agents.py").write_text(FLAKY)
     t0 = time.monotonic()
-    proc = run_cli(
+    proc = run_evaluate(
         "--agent",
         "flaky_agents:Flaky",  # scored beside MPC15, the reference: its 20 episodes queued after Flaky's
         "--workers",
@@ -373,19 +377,19 @@ def test_a_failing_rollout_stops_the_others_with_one_line(tmp_path):
 @pytest.mark.slow  # three runs with figures: about 14 s
 def test_stale_figures_are_removed_and_files_share_the_run_id(tmp_path):
     out = tmp_path / "out"
-    assert run_cli("--agents", "NC,VC", "--episode-seconds", "1", "--out", str(out)).returncode == 0
+    assert run_evaluate("--agents", "NC,VC", "--episode-seconds", "1", "--out", str(out)).returncode == 0
     first = run_id_of(out)
     assert first[0] and first[0] == first[1]
     assert sorted(p.name for p in (out / "figures").iterdir()) == ["NC.png", "VC.png", "comparison.png"]
     (out / "notes.txt").write_text("mine\n")  # not a file evaluate.py writes: left alone
 
-    assert run_cli("--agents", "NC", "--episode-seconds", "1", "--out", str(out)).returncode == 0
+    assert run_evaluate("--agents", "NC", "--episode-seconds", "1", "--out", str(out)).returncode == 0
     second = run_id_of(out)
     assert second[0] == second[1] != first[0]
     assert sorted(p.name for p in (out / "figures").iterdir()) == ["NC.png", "comparison.png"]
     assert json.loads((out / "results.json").read_text())["figures"] == ["figures/NC.png", "figures/comparison.png"]
 
-    assert run_cli("--agents", "NC", "--episode-seconds", "1", "--no-plots", "--out", str(out)).returncode == 0
+    assert run_evaluate("--agents", "NC", "--episode-seconds", "1", "--no-plots", "--out", str(out)).returncode == 0
     assert not list((out / "figures").iterdir())  # figures of another run are not left beside this one
     assert (out / "notes.txt").read_text() == "mine\n"
     assert sorted(p.name for p in out.iterdir()) == ["figures", "notes.txt", "results.json", "table1.md"]

@@ -18,7 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-from cli_signals import messages
+from cli_signals import messages, run_evaluate
 from scipy import stats
 
 import omr_gym  # noqa: F401
@@ -34,17 +34,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "evaluate.py"
 HAS_RAY = importlib.util.find_spec("ray") is not None
 HAS_MPC = importlib.util.find_spec("agents.mpc") is not None
-
-
-def run_cli(*args: str, timeout: float = 300, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, str(SCRIPT), *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, **(env or {})},
-    )
 
 
 # --------------------------------------------------------------------------- true-state metrics
@@ -138,7 +127,7 @@ def test_paired_difference_matches_scipy_and_a_hand_computation():
 @pytest.fixture(scope="module")
 def table_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("robust") / "out"
-    proc = run_cli(
+    proc = run_evaluate(
         "--agents", "VC,FS", "--reference", "VC", "--perturbation", "nominal,realistic",
         "--path", "eight", "--path", "random", "--seeds", "3", "--episode-seconds", "2",
         "--workers", "2", "--out", str(out),
@@ -184,7 +173,7 @@ def test_cli_robustness_default_reference_is_mpc15_on_the_same_robot(tmp_path):
     if not HAS_MPC:
         pytest.skip("agents.mpc is not installed")
     out = tmp_path / "out"
-    proc = run_cli("--agents", "VC", "--perturbation", "mild", "--episode-seconds", "1", "--out", str(out))
+    proc = run_evaluate("--agents", "VC", "--perturbation", "mild", "--episode-seconds", "1", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "robustness_table.json").read_text())
     assert doc["reference"]["agent"] == "MPC15" and doc["seeds"] == 0
@@ -195,7 +184,7 @@ def test_cli_robustness_default_reference_is_mpc15_on_the_same_robot(tmp_path):
 
 def test_cli_sweep_on_a_tiny_grid(tmp_path):
     out = tmp_path / "sweep"
-    proc = run_cli(
+    proc = run_evaluate(
         "--sweep", "--agents", "NC,VC", "--reference", "VC", "--perturbation", "realistic",
         "--seeds", "2", "--scales", "0,1,2", "--episode-seconds", "2", "--out", str(out),
     )  # fmt: skip
@@ -265,7 +254,7 @@ def test_bad_robustness_input_exits_2_without_output(tmp_path, capsys, args, mes
 
 def test_bad_robustness_input_exits_2_from_the_command_line(tmp_path):
     out = tmp_path / "never"
-    proc = run_cli("--agents", "VC", "--perturbation", "stormy", "--out", str(out), timeout=120)
+    proc = run_evaluate("--agents", "VC", "--perturbation", "stormy", "--out", str(out), timeout=120)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "unknown perturbation" in proc.stderr
     assert not out.exists()
 
@@ -400,8 +389,8 @@ def test_ray_cluster_not_running_is_exit_1(tmp_path):
 @pytest.mark.skipif(not HAS_RAY, reason="ray is not installed (the [cluster] extra)")
 def test_cli_table1_on_a_local_ray_instance_matches_the_pool(tmp_path):
     args = ["--agents", "VC,FS", "--seeds", "2", "--episode-seconds", "1", "--no-plots", "--workers", "2"]
-    pool = run_cli(*args, "--out", str(tmp_path / "pool"))
-    on_ray = run_cli(*args, "--ray-address", "local", "--out", str(tmp_path / "ray"))
+    pool = run_evaluate(*args, "--out", str(tmp_path / "pool"))
+    on_ray = run_evaluate(*args, "--ray-address", "local", "--out", str(tmp_path / "ray"))
     assert pool.returncode == 0 and on_ray.returncode == 0, pool.stderr + on_ray.stderr
     a, b = (json.loads((tmp_path / d / "results.json").read_text())["agents"] for d in ("pool", "ray"))
     assert a == b
@@ -421,7 +410,7 @@ def test_a_failing_rollout_on_ray_exits_1_with_one_line(tmp_path):
         "        if self.steps > 5:\n            raise RuntimeError('flaky controller gave up')\n"
         "        return 0.2\n"
     )
-    proc = run_cli(
+    proc = run_evaluate(
         "--agent", "flaky_agents:Flaky", "--agents", "VC", "--seeds", "4", "--episode-seconds", "1",
         "--ray-address", "local", "--workers", "2", "--no-plots", "--out", str(tmp_path / "out"),
         env={"PYTHONPATH": str(tmp_path)},

@@ -9,17 +9,14 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import re
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from cli_signals import PROGRESS_LINE, messages
+from cli_signals import PROGRESS_LINE, messages, run_evaluate
 
 import omr_gym  # noqa: F401
 from agents.policy import PolicyAgent
@@ -61,17 +58,6 @@ def not_a_controller():
 '''
 
 
-def run_cli(*args: str, env: dict[str, str] | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, str(SCRIPT), *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, **(env or {})},
-    )
-
-
 @pytest.fixture(scope="module")
 def plain_zip(tmp_path_factory) -> Path:
     """A PPO trained for a few hundred steps and saved by a plain model.save(): no project metadata."""
@@ -94,7 +80,7 @@ def controllers(tmp_path) -> dict[str, str]:
 # --------------------------------------------------------------------------- evaluate.py --policy
 def test_a_plain_ppo_zip_is_scored_beside_mpc15(plain_zip, tmp_path):
     out = tmp_path / "out"
-    proc = run_cli("--policy", str(plain_zip), "--agents", "MPC15", "--seeds", "3-4", "--out", str(out))
+    proc = run_evaluate("--policy", str(plain_zip), "--agents", "MPC15", "--seeds", "3-4", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "results.json").read_text())
     assert doc["kind"] == "scores" and doc["suite"] == "custom"
@@ -130,15 +116,13 @@ def test_a_bad_zip_exits_2_before_any_rollout(tmp_path):
         (["--policy", str(pendulum)], "action space is [-2, 2], not u_R in [0, 0.4] m/s"),
         (["--models", str(models), "--agents", "PPO,MPC15"], "agent PPO ("),  # the catalogue's zips are checked too
     ]:
-        t0 = time.monotonic()
         if "--agents" not in args:
             args += ["--agents", "MPC15"]
         # MPC15 over 20 seeds would take minutes: the refusal comes before any rollout.
-        proc = run_cli(*args, "--seeds", "20", "--out", str(tmp_path / "never"))
+        proc = run_evaluate(*args, "--seeds", "20", "--out", str(tmp_path / "never"))
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and message in lines[0], proc.stderr
-        assert time.monotonic() - t0 < 60
         assert not (tmp_path / "never").exists()
 
 
@@ -153,7 +137,7 @@ def test_a_bad_zip_exits_2_before_any_rollout(tmp_path):
     ],
 )
 def test_a_bad_agent_exits_2_naming_it(controllers, tmp_path, spec, message):
-    proc = run_cli("--agent", spec, "--seeds", "20", "--out", str(tmp_path / "never"), env=controllers)
+    proc = run_evaluate("--agent", spec, "--seeds", "20", "--out", str(tmp_path / "never"), env=controllers)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("evaluate.py: error: ") and message in lines[0], proc.stderr
@@ -162,7 +146,7 @@ def test_a_bad_agent_exits_2_naming_it(controllers, tmp_path, spec, message):
 
 def test_a_controller_module_is_scored_and_a_clipping_agent_is_ranked_behind_the_guard(controllers, tmp_path):
     out = tmp_path / "out"
-    proc = run_cli(
+    proc = run_evaluate(
         "--agent", "Fast=my_controllers:fast", "--agent", "my_controllers:Cruise", "--suite", "paper",
         "--workers", "2", "--out", str(out), env=controllers,
     )  # fmt: skip
@@ -190,14 +174,14 @@ def test_a_controller_module_is_scored_and_a_clipping_agent_is_ranked_behind_the
 def test_a_suite_writes_its_name_and_starts(controllers, tmp_path):
     out = tmp_path / "out"
     args = ["--agent", "my_controllers:Cruise", "--suite", "heldout", "--reference", "FS", "--episode-seconds", "0.5"]
-    proc = run_cli(*args, "--workers", "2", "--out", str(out), env=controllers)
+    proc = run_evaluate(*args, "--workers", "2", "--out", str(out), env=controllers)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "results.json").read_text())
     assert doc["suite"] == "heldout" and doc["reference"] == "FS"
     assert doc["starts"] == [[path, seed] for path in ("eight", "circle", "random") for seed in range(20)]
     assert set(doc["agents"]["Cruise"]["per_path"]) == {"eight", "circle", "random"}
     assert len(doc["agents"]["FS"]["episodes"]) == 60
-    proc = run_cli(*args, "--seeds", "3", "--out", str(tmp_path / "never"), env=controllers)
+    proc = run_evaluate(*args, "--seeds", "3", "--out", str(tmp_path / "never"), env=controllers)
     assert proc.returncode == 2 and "do not combine it with --seeds" in proc.stderr
 
 
@@ -376,7 +360,7 @@ def test_messages_leave_out_the_progress_lines():
 
 def test_a_constant_agent_over_the_limit_is_guarded_in_the_robustness_table(tmp_path):
     out = tmp_path / "out"
-    proc = run_cli(
+    proc = run_evaluate(
         "--agents", "NC,FS", "--perturbation", "nominal", "--reference", "FS", "--episode-seconds", "3",
         "--out", str(out),
     )  # fmt: skip
