@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import pytest
 
-from harness.baselines import ended_early, episodes, ratios, seed_table, selected_model, table, train_seed
+from harness.baselines import (
+    ended_early,
+    episodes,
+    ranking_table,
+    ratios,
+    seed_table,
+    selected_model,
+    table,
+    train_seed,
+)
 
 
 def test_selected_model_is_the_validated_best_when_there_is_one(tmp_path):
@@ -58,3 +67,39 @@ def test_tables_show_early_ends_and_the_guarded_ratios():
     assert summary.endswith("| 1 of 7 |")
     without = {k: v for k, v in row.items() if k != "guarded"}  # a row from before the guarded column
     assert seed_table([without], reference).splitlines()[-1].endswith("| 1 | - |")
+
+
+def _ranks(text: str) -> list[tuple[str, str]]:
+    """(rank, controller) of each row of a ranking table."""
+    return [tuple(line.split(" | ")[:2]) for line in text.splitlines() if line.startswith("| ") and "---" not in line][
+        1:
+    ]
+
+
+def test_the_ranking_puts_a_model_that_clips_the_wheels_behind_the_guard():
+    reference = _result(10.0, [2.0, 2.0])  # held-out: 2 + 2 + 4 x 1 = 8
+    reference["constant"] = _result(12.0, [3.0, 3.0])
+    reference["constant_guarded"] = _result(13.0, [3.5, 3.5])
+    clipping = _result(9.0, [1.0, 1.0])  # 0.75 x MPC15 raw, with 3 saturated steps on the paper scenario
+    clipping["held_out"]["eight"]["excess"] = [0.01, 0.03]
+    for path in ("circle", "random"):
+        clipping["held_out"][path]["excess"] = [0.0, 0.0]
+    within = _result(10.5, [2.0, 2.2])
+    within["paper"]["saturated"] = 0  # never over the limit: ranked as it acts
+    rows = [
+        {"algo": "ppo", "seed": 1000, "final": clipping, "guarded": _result(11.0, [3.0, 3.0])},  # 1.25 guarded
+        {"algo": "sac", "seed": 1000, "final": within},  # (4.2 + 4) / 8 = 1.025
+    ]
+    assert _ranks(ranking_table(rows, reference, within_limit=False)) == [
+        ("| 1", "PPO"), ("| 2", "MPC15"), ("| 3", "SAC"), ("| 4", "constant u_ref"),
+    ]  # fmt: skip
+    table_within = ranking_table(rows, reference, within_limit=True)
+    assert _ranks(table_within) == [
+        ("| 1", "MPC15"), ("| 2", "SAC"), ("| 3", "PPO (guarded)"), ("| 4", "constant u_ref (guarded)"),
+    ]  # fmt: skip
+    assert table_within.startswith("Within the wheel limit: an agent that commanded a wheel over the limit")
+    raw_ppo = next(line for line in ranking_table(rows, reference, False).splitlines() if "| PPO |" in line)
+    assert raw_ppo.split(" | ")[-2] == f"{0.04 / 6:.4f}"  # the mean held-out limit excess, m/s x s
+    unrecorded = [{**rows[0], "guarded": None}]
+    del unrecorded[0]["guarded"]
+    assert ranking_table(unrecorded, reference, True).endswith("Not ranked (no guarded evaluation recorded): PPO.")
