@@ -30,8 +30,10 @@ from harness.files import KEPT_PREFIX, STAGING_PREFIX, OutputDir, PublishError
 
 HAS_MPC = importlib.util.find_spec("casadi") is not None and shutil.which("gcc") is not None
 HAS_RAY = importlib.util.find_spec("ray") is not None
+HAS_ZOO = importlib.util.find_spec("rl_zoo3") is not None
 needs_proc = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="needs /proc and POSIX signals")
 needs_mpc = pytest.mark.skipif(not HAS_MPC, reason="needs CasADi and gcc (the MPC's compiled model)")
+needs_zoo = pytest.mark.skipif(not HAS_ZOO, reason="needs rl-zoo3 (the [zoo] extra)")
 
 
 # --------------------------------------------------------------------------- the handling itself
@@ -384,6 +386,7 @@ def _baselines_run(tmp_path: Path) -> CliRun:
 
 
 @needs_proc
+@needs_zoo
 @pytest.mark.timeout(180)
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_stop_signal_ends_the_baselines_training_with_its_command_line(tmp_path, signum):
@@ -396,6 +399,7 @@ def test_a_stop_signal_ends_the_baselines_training_with_its_command_line(tmp_pat
 
 
 @needs_proc
+@needs_zoo
 @pytest.mark.timeout(180)
 def test_the_baselines_training_dies_with_a_killed_command_line(tmp_path):
     run = _baselines_run(tmp_path)
