@@ -398,6 +398,10 @@ class Progress:
         enabled: None: the bar on a terminal, plain lines otherwise; True: the bar; False: nothing.
         stream: where to write (default ``sys.stderr``).
         interval: seconds between two plain lines (default :data:`PROGRESS_SECONDS`).
+        threaded: the plain lines come from a thread of their own, also while a long task
+            runs in this process; False: from :meth:`poll`, which a loop that wakes often
+            calls (the Ray path: a thread running while Ray starts its local instance left
+            processes of that instance running after a SIGKILL of this process).
 
     Call :meth:`update` as tasks finish and :meth:`close` at the end (the lines stop at once).
     A plain line reads ``rollouts 120/400, 31 s, ~72 s left`` (the estimate once a task has
@@ -411,8 +415,11 @@ class Progress:
         enabled: bool | None = None,
         stream: Any = None,
         interval: float | None = None,
+        threaded: bool = True,
     ) -> None:
         self.total, self.desc, self.done = total, desc, 0
+        self._every: float | None = None  # the interval of the polled lines
+        self._last = time.monotonic()
         self._stream = sys.stderr if stream is None else stream
         self._start = time.monotonic()
         self._bar: Any = None
@@ -425,8 +432,11 @@ class Progress:
             self._bar = tqdm(total=total, desc=desc, unit="episode", file=self._stream)
         elif enabled is None:
             every = PROGRESS_SECONDS if interval is None else interval
-            self._thread = threading.Thread(target=self._lines, args=(every,), daemon=True, name="progress")
-            self._thread.start()
+            if threaded:
+                self._thread = threading.Thread(target=self._lines, args=(every,), daemon=True, name="progress")
+                self._thread.start()
+            else:
+                self._every = every
 
     def line(self) -> str:
         """The plain line now: done/total, elapsed s and, once a task has finished, the time left."""
@@ -440,11 +450,19 @@ class Progress:
         while not self._stop.wait(interval):
             print(self.line(), file=self._stream, flush=True)
 
+    def poll(self) -> None:
+        """Print the plain line if the interval has passed since the last (without the thread)."""
+        now = time.monotonic()
+        if self._every is not None and not self._stop.is_set() and now - self._last >= self._every:
+            self._last = now
+            print(self.line(), file=self._stream, flush=True)
+
     def update(self, n: int = 1) -> None:
         """``n`` more tasks finished."""
         self.done += n
         if self._bar is not None:
             self._bar.update(n)
+        self.poll()
 
     def close(self) -> None:
         """Stop the lines or close the bar."""
@@ -483,12 +501,12 @@ def run_grid(
         KeyboardInterrupt: Ctrl-C; the other tasks are stopped first.
         harness.ray_backend.RayUnavailableError: ``ray_address`` without Ray installed.
     """
-    bar = Progress(len(tasks), desc, progress)
+    bar = Progress(len(tasks), desc, progress, threaded=ray_address is None)
     try:
         if ray_address is not None:
             from harness.ray_backend import run_on_ray  # Ray: imported only when a cluster is used
 
-            return run_on_ray(fn, tasks, ray_address, workers, label, bar.update, _failure)
+            return run_on_ray(fn, tasks, ray_address, workers, label, bar.update, _failure, poll=bar.poll)
         if workers > 1 and len(tasks) > 1:
             return _run_parallel(fn, tasks, workers, label, bar.update)
         return _run_serial(fn, tasks, label, bar.update)

@@ -240,6 +240,7 @@ def run_on_ray(
     label: Callable[[T], str],
     tick: Callable[[], None],
     failure: Callable[[str, BaseException], Exception],
+    poll: Callable[[], None] | None = None,
 ) -> list[R]:
     """``[fn(t) for t in tasks]`` as Ray tasks.
 
@@ -253,6 +254,7 @@ def run_on_ray(
         label: names a task in the error message.
         tick: called once per finished task (the progress bar).
         failure: builds the error raised for a failed task from its label and exception.
+        poll: called every :data:`POLL_SECONDS` while the tasks run (the progress lines).
 
     Raises:
         RayUnavailableError: Ray is not installed.
@@ -284,6 +286,8 @@ def run_on_ray(
                     except ray.exceptions.RayError as exc:  # a worker died, a task was lost
                         raise failure(label(tasks[i]), exc) from exc
                     tick()
+                if poll is not None:
+                    poll()
         except BaseException:  # a failed task or Ctrl-C: stop the rest now
             _cancel(ray, pending)
             raise

@@ -7,6 +7,7 @@ they break it) and raw; the seed grammar, the suites, the progress lines.
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import json
 import re
@@ -350,6 +351,34 @@ def test_the_grid_prints_its_progress_lines_in_the_serial_and_pool_paths(monkeyp
     err = capsys.readouterr().err.splitlines()
     assert err and all(PROGRESS_LINE.match(ln) for ln in err), err
     assert any(ln.startswith(("rollouts 1/3", "rollouts 2/3")) for ln in err), err
+
+
+def test_progress_without_its_thread_prints_when_polled():
+    stream = io.StringIO()
+    bar = Progress(2, "rollouts", None, stream, interval=0.05, threaded=False)
+    bar.poll()
+    assert stream.getvalue() == ""  # the interval has not passed
+    time.sleep(0.1)
+    bar.update()
+    assert stream.getvalue().splitlines() == [bar.line()] and bar.line().startswith("rollouts 1/2, ")
+    time.sleep(0.1)
+    bar.close()
+    bar.poll()
+    assert len(stream.getvalue().splitlines()) == 1  # closed: no more lines
+
+
+@pytest.mark.slow  # a private Ray instance
+@pytest.mark.timeout(240)
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed (the [cluster] extra)")
+def test_the_grid_prints_its_progress_lines_on_ray(monkeypatch, capsys):
+    monkeypatch.setattr(grid, "PROGRESS_SECONDS", 0.05)
+    config = build_config(agents=["VC"], seeds=3, episode_seconds=10)
+    tasks = [grid.Task(config.agents[0], config, seed, False) for seed in config.seeds]
+    results = run_grid(grid._run_task, tasks, workers=2, ray_address="local")
+    assert [r.metrics["steps"] for r in results] == [200, 200, 200]
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("rollouts ")]
+    assert err and all(PROGRESS_LINE.match(ln) for ln in err), err
+    assert err[0].startswith("rollouts 0/3, "), err  # while the first tasks run (Ray's workers start in seconds)
 
 
 def test_messages_leave_out_the_progress_lines():
