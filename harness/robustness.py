@@ -77,6 +77,7 @@ REPORTED = (
     "limit_excess",
     "solve_ms_median",
     "solve_ms_p99",
+    "failures",
 )
 #: The table's reference: this agent (the nominal model) on the same perturbed robot and seeds.
 TABLE_REFERENCE = "MPC15"
@@ -438,7 +439,8 @@ def _paired(p: dict[str, Any], decimals: int) -> tuple[str, str]:
 
 _TABLE_HEADER = (
     "| Rank | Agent | Episode cost | Δ cost vs {ref} [95 % CI] | Δ cost % [95 % CI] | MSE position (m²) "
-    "| Travel (m) | Violations (steps) | Limit excess (m/s·s) | Solve median (ms) | Solve p99 (ms) | Ended early |"
+    "| Travel (m) | Violations (steps) | Limit excess (m/s·s) | Solve median (ms) | Solve p99 (ms) "
+    "| Solver failures (steps) | Ended early |"
 )
 
 
@@ -450,7 +452,7 @@ def _table_line(k: int, label: str, row: dict[str, Any], paired: dict[str, Any])
         f"{_mean_std(row, 'mse_position', 4)} | {_mean_std(row, 'travel_distance', 3)} | "
         f"{_mean_std(row, 'saturated_steps', 1)} | {_mean_std(row, 'limit_excess', 4)} | "
         f"{_mean_std(row, 'solve_ms_median', 2)} | {_mean_std(row, 'solve_ms_p99', 2)} | "
-        f"{row['terminated_episodes']}/{row['n']} |"
+        f"{_mean_std(row, 'failures', 1)} | {row['terminated_episodes']}/{row['n']} |"
     )
 
 
@@ -472,7 +474,7 @@ def format_table(doc: dict[str, Any]) -> str:
                 f"{heading}:",
                 "",
                 _TABLE_HEADER.format(ref=ref),
-                "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+                "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
             ]
             for row in sorted(rows, key=lambda r: r["rank"][key]):
                 within = key == "within_limit"
