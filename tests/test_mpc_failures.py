@@ -50,10 +50,10 @@ def test_the_robustness_table_reports_the_failures(failing_mpc, tmp_path, capsys
     argv = ["--agents", "MPC3,MPC15", "--path", "eight,circle:0.5", "--episode-seconds", str(STEPS * 0.05)]
     assert main([*argv, "--workers", "1", "--no-plots", "--out", str(tmp_path / "out")]) == 0
     tables = capsys.readouterr().out
-    header = next(line for line in tables.splitlines() if line.startswith("| Agent"))
+    header = next(line for line in tables.splitlines() if line.startswith("| Rank | Agent"))
     column = [c.strip() for c in header.strip("|").split("|")].index("Solver failures (steps)")
-    rows = [line for line in tables.splitlines() if re.match(r"\| MPC(3|15) ", line)]
-    assert len(rows) == 4  # two agents on two paths
+    rows = [line for line in tables.splitlines() if re.match(r"\| \d+ \| MPC(3|15)( \(guarded\))? \|", line)]
+    assert len(rows) == 8  # two agents on two paths, ranked within the wheel limit and raw
     for line in rows:
         cell = [c.strip() for c in line.strip("|").split("|")][column]
         assert float(cell.split()[0]) == STEPS, line
