@@ -13,6 +13,7 @@ output, the processes still alive and what is left in ``TMPDIR``.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -28,6 +29,20 @@ HAS_PROC = PROC.is_dir() and (PROC / "self" / "stat").is_file()
 #: Names (``comm``) of the processes of a C compilation.
 COMPILER_NAMES = frozenset({"cc", "gcc", "cc1", "as", "collect2", "ld"})
 POLL = 0.02  # s between two looks at /proc
+
+
+def run_evaluate(
+    *args: str, cwd: Path = ROOT, env: dict[str, str] | None = None, timeout: float = 600
+) -> subprocess.CompletedProcess:
+    """``python evaluate.py <args>`` to its end (``env``: more environment variables)."""
+    return subprocess.run(
+        [sys.executable, str(ROOT / "evaluate.py"), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def _stat(pid: int) -> tuple[str, int, int] | None:
@@ -284,6 +299,15 @@ def untouched(out: Path) -> None:
     """The output folder holds the earlier run's results.json only, unchanged."""
     assert sorted(p.name for p in out.iterdir()) == ["results.json"]
     assert (out / "results.json").read_text() == EARLIER
+
+
+#: A plain progress line of a grid (harness.grid.Progress), printed every few seconds off a terminal.
+PROGRESS_LINE = re.compile(r"^(guarded )?rollouts \d+/\d+, \d+ s(, ~\d+ s left)?$")
+
+
+def messages(stderr: str) -> list[str]:
+    """The lines of ``stderr`` without the grid's progress lines."""
+    return [ln for ln in stderr.strip().splitlines() if not PROGRESS_LINE.match(ln)]
 
 
 def reason(signum: int) -> str:

@@ -23,15 +23,17 @@ import time
 from pathlib import Path
 
 import pytest
-from cli_signals import GRID, HAS_PROC, ROOT, CliRun, check_stopped, evaluate_run
+from cli_signals import GRID, HAS_PROC, ROOT, CliRun, check_stopped, evaluate_run, messages
 
 from harness import files
 from harness.files import KEPT_PREFIX, STAGING_PREFIX, OutputDir, PublishError
 
 HAS_MPC = importlib.util.find_spec("casadi") is not None and shutil.which("gcc") is not None
 HAS_RAY = importlib.util.find_spec("ray") is not None
+HAS_ZOO = importlib.util.find_spec("rl_zoo3") is not None
 needs_proc = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="needs /proc and POSIX signals")
 needs_mpc = pytest.mark.skipif(not HAS_MPC, reason="needs CasADi and gcc (the MPC's compiled model)")
+needs_zoo = pytest.mark.skipif(not HAS_ZOO, reason="needs rl-zoo3 (the [zoo] extra)")
 
 
 # --------------------------------------------------------------------------- the handling itself
@@ -234,7 +236,7 @@ def test_a_full_output_disk_exits_1_with_one_line_and_keeps_the_results(tmp_path
         _umount(out)
     assert done.returncode == 1, done.stderr
     (kept,) = tmp.glob(f"{KEPT_PREFIX}*")
-    (line,) = done.stderr.strip().splitlines()
+    (line,) = messages(done.stderr)
     assert line.startswith(f"evaluate.py: error: cannot write the run's files to {str(out)!r} (")
     assert line.endswith(f"No space left on device); the 5 files are kept in {kept}")
     assert json.loads((kept / "results.json").read_text())["agents"].keys() == {"NC", "VC"}
@@ -369,3 +371,40 @@ def test_a_local_ray_instance_ends_with_evaluate(tmp_path, signum):
         assert stopped.alive == [], stopped.describe()
         assert stopped.tmp_left == ["ray"], stopped.describe()  # Ray's session logs only
     assert not out.exists()
+
+
+# --------------------------------------------------------------------------- benchmarks/baselines.py
+def _baselines_run(tmp_path: Path) -> CliRun:
+    """benchmarks/baselines.py training PPO, up to the rl-zoo3 child running (MPC15's cache given)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "mpc15.json").write_text('{"constant_guarded": {}}\n')  # the cache: no MPC episodes to run first
+    args = ["--algos", "ppo", "--seeds", "1", "--steps", "ppo=1000000", "--out", str(out)]
+    run = CliRun("benchmarks/baselines.py", args, tmp_path / "tmp")
+    run.wait_for(lambda: run.printed("training ppo") and bool(run.workers()), "the rl-zoo3 training running")
+    return run
+
+
+@needs_proc
+@needs_zoo
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_ends_the_baselines_training_with_its_command_line(tmp_path, signum):
+    run = _baselines_run(tmp_path)
+    run.signal(signum, group=False)  # the parent only: the training runs in a process group of its own
+    stopped = run.stopped()
+    check_stopped(
+        stopped, signum, "baselines.py: " + ("interrupted" if signum == signal.SIGINT else "terminated (SIGTERM)")
+    )
+
+
+@needs_proc
+@needs_zoo
+@pytest.mark.timeout(180)
+def test_the_baselines_training_dies_with_a_killed_command_line(tmp_path):
+    run = _baselines_run(tmp_path)
+    run.signal(signal.SIGKILL, group=False)
+    time.sleep(3.0)
+    stopped = run.stopped()
+    assert stopped.returncode == -signal.SIGKILL
+    assert stopped.alive == [], stopped.describe()
