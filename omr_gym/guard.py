@@ -39,7 +39,7 @@ from omr_gym.controller import Controller
 from omr_gym.dynamics import Drive, State, advance, evaluate_law
 from omr_gym.observation import action_from_speed, speed_from_action
 from omr_gym.perturbation import lag_factors
-from omr_gym.validation import finite_float
+from omr_gym.validation import finite_float, non_negative_float
 
 __all__ = [
     "GUARD_MARGIN",
@@ -102,16 +102,33 @@ class WheelLimitGuard(gym.Wrapper):
 
     The action is first clipped to the action space (as the env does), then limited by the
     largest feasible speed at the current state, read from the ``info`` the env returned
-    last.  The wrapped env's reward and ``info`` are unchanged; ``info["action"]`` is the
-    u_R actually applied.  Use it to train or act with any RL library so that no commanded
-    wheel exceeds q_max (module docstring: what it guarantees and what it does not).
+    last.  The wrapped env's ``info`` is unchanged; ``info["action"]`` is the u_R actually
+    applied.  Use it to train or act with any RL library so that no commanded wheel exceeds
+    q_max (module docstring: what it guarantees and what it does not).
+
+    With ``penalty`` w > 0 (for training), the reward also pays for what the guard removed:
+    minus w (max_i |q_i| - q_max), q the wheel speeds (m/s) the *unguarded* u_R would have
+    commanded at the state (a fixed Lagrange multiplier on the per-step constraint cost);
+    the wheels scale with u_R, so the excess is q_max (u_R / limit - 1) for u_R over the
+    limit, and 0 otherwise.  Without it a policy behind the guard is indifferent to how far
+    over the limit it commands (PPO's raw commands then exceed the limit on most steps); with
+    it they stay close to the limit (docs/baselines.md, "Within the wheel limit").
+    ``info["guard_excess"]`` is that excess in m/s (0 at or below the limit).
+
+    Args:
+        env: An ``OMRPathFollow-v0`` env (possibly wrapped).
+        penalty: The weight w (per m/s; 0: the env's reward unchanged).
+
+    Raises:
+        ValueError: ``env`` is not ``OMRPathFollow-v0``, or ``penalty`` is negative or not finite.
     """
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env, penalty: float = 0.0) -> None:
         if not isinstance(getattr(env.unwrapped, "config", None), EnvConfig):
             raise ValueError(
                 f"WheelLimitGuard guards OMRPathFollow-v0 (it reads info['max_feasible_speed']), got {env.unwrapped!r}"
             )
+        self.penalty = non_negative_float("penalty", penalty)
         super().__init__(env)
         self._limit = math.inf
 
@@ -124,14 +141,20 @@ class WheelLimitGuard(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Step the env with the guarded action."""
         a = np.asarray(action)
+        excess = 0.0
         if a.size == 1 and a.dtype.kind == "f" and np.all(np.isfinite(a)):
             cfg = self.env.unwrapped.config  # type: ignore[attr-defined]
             low, high = self.action_space.low.item(), self.action_space.high.item()  # type: ignore[attr-defined]
             u = speed_from_action(cfg, min(max(float(a.reshape(())), low), high))
             action = np.array([action_from_speed(cfg, guard_speed(u, self._limit, MATH))], dtype=np.float32)
+            if u > self._limit > 0.0:  # the peak wheel is q_max at the limit and scales with u_R
+                excess = cfg.robot.q_max * (u / self._limit - 1.0)
         # Anything else (NaN, wrong shape) goes through unchanged: the env refuses it.
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._limit = float(info["max_feasible_speed"])
+        info["guard_excess"] = excess
+        if self.penalty:
+            reward = float(reward) - self.penalty * excess
         return obs, reward, terminated, truncated, info
 
 

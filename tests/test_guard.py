@@ -52,6 +52,45 @@ def test_the_gymnasium_wrapper_filters_any_action():
         env.step(np.array([np.nan], np.float32))
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_guards_excess_is_the_peak_wheels_excess_of_the_unguarded_command(seed):
+    # The same start stepped once at u_max behind the guard and without it (no saturation):
+    # the guard reports how far the unguarded command's peak wheel was over q_max, and its
+    # penalty takes w times it off the reward of the guarded step.
+    w = 2.5
+    guarded = WheelLimitGuard(gym.make(ENV_ID, action_scale="unit"), penalty=w)
+    plain = WheelLimitGuard(gym.make(ENV_ID, action_scale="unit"))
+    unguarded = gym.make(ENV_ID, action_scale="unit", saturation="none")
+    for env in (guarded, plain, unguarded):
+        env.reset(seed=seed)
+    top = np.array([1.0], np.float32)  # u_R = u_max = 0.4 m/s, over the limit at these starts
+    _, reward, _, _, info = guarded.step(top)
+    _, plain_reward, _, _, plain_info = plain.step(top)
+    _, _, _, _, raw = unguarded.step(top)
+    excess = np.max(np.abs(raw["wheel_speeds_commanded"])) - 0.3
+    assert raw["saturated"] and not info["saturated"]
+    assert info["guard_excess"] == pytest.approx(excess, rel=1e-9)
+    assert plain_info["guard_excess"] == info["guard_excess"]
+    assert plain_reward == pytest.approx(-(info["cost_tracking"] + info["cost_speed"]), rel=1e-12)
+    assert reward == pytest.approx(plain_reward - w * excess, rel=1e-9)
+
+
+def test_the_guard_charges_nothing_for_a_command_within_the_limit():
+    env = WheelLimitGuard(gym.make(ENV_ID), penalty=10.0)
+    _, info = env.reset(options={"scenario": "paper"})
+    for _ in range(50):
+        u = 0.9 * info["max_feasible_speed"]
+        _, reward, _, _, info = env.step(np.array([u], np.float32))
+        assert info["guard_excess"] == 0.0
+        assert reward == pytest.approx(-(info["cost_tracking"] + info["cost_speed"]), rel=1e-12)
+
+
+@pytest.mark.parametrize("penalty", [-1.0, float("nan"), True, "1"])
+def test_the_guard_refuses_a_penalty_that_is_not_a_non_negative_number(penalty):
+    with pytest.raises(ValueError, match="penalty"):
+        WheelLimitGuard(gym.make(ENV_ID), penalty=penalty)
+
+
 def test_guarded_agent_keeps_the_wrapped_agents_attributes():
     agent = GuardedAgent(ConstantSpeedAgent(0.3))
     assert agent.speed == 0.3
