@@ -62,6 +62,7 @@ __all__ = [
     "main",
     "recipe_hyperparams",
     "run_directory",
+    "trains_behind_guard",
     "untrained_model",
 ]
 
@@ -77,7 +78,8 @@ def recipe_hyperparams(algo: str) -> dict[str, Any]:
     """The shipped recipe of ``algo`` for ``OMRPathFollow-v0``, as the YAML file holds it.
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"`` (any of :func:`omr_gym.hyperparams.recipes`).
+        algo: The recipe's name, any of :func:`omr_gym.hyperparams.recipes`: ``"ppo"``, ``"sac"``,
+            ``"td3"`` or ``<algorithm>_<variant>`` (``"ppo_guarded"``).
 
     Returns:
         The hyperparameters (strings such as ``policy_kwargs`` not yet evaluated;
@@ -95,13 +97,42 @@ def eval_env_kwargs_args(algo: str) -> list[str]:
     """``["--eval-env-kwargs", "key:repr(value)", ...]``: the recipe's env_kwargs for rl-zoo3's eval env.
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        algo: The recipe's name (:func:`recipe_hyperparams`).
 
     Returns:
         The arguments to append to an ``rl_zoo3.train`` command (the module docstring says why).
     """
     kwargs = recipe_hyperparams(algo).get("env_kwargs") or {}
     return ["--eval-env-kwargs", *(f"{key}:{value!r}" for key, value in kwargs.items())] if kwargs else []
+
+
+def trains_behind_guard(algo: str) -> bool:
+    """Whether the recipe trains behind the wheel-limit guard (its ``env_wrapper`` holds it).
+
+    rl-zoo3's ``env_wrapper`` is a wrapper's import path, a list of them, or of one-key dicts
+    ``{path: kwargs}``; the recipe trains behind the guard when one of them is
+    :class:`omr_gym.guard.WheelLimitGuard` (or a subclass).  Such a policy has learned what
+    the guarded robot does, so it is evaluated behind the same guard
+    (``load_agent(..., guard=True)``).
+
+    Args:
+        algo: The recipe's name (:func:`recipe_hyperparams`).
+
+    Returns:
+        True if the recipe's envs are wrapped in the guard.
+    """
+    import importlib
+
+    from omr_gym.guard import WheelLimitGuard
+
+    wrappers = recipe_hyperparams(algo).get("env_wrapper")
+    entries = wrappers if isinstance(wrappers, list) else [wrappers] if wrappers else []
+    for entry in entries:
+        module, _, name = str(next(iter(entry)) if isinstance(entry, dict) else entry).rpartition(".")
+        wrapper = getattr(importlib.import_module(module), name)
+        if isinstance(wrapper, type) and issubclass(wrapper, WheelLimitGuard):
+            return True
+    return False
 
 
 def _conf_env_kwargs(conf_file: str) -> dict[str, Any]:
@@ -126,7 +157,7 @@ def untrained_model(
     builds it.
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        algo: The recipe's name (:func:`recipe_hyperparams`).
         seed: The seed passed as ``--seed``.
         log_folder: rl-zoo3's ``-f`` (it writes its config there); a temporary folder if None.
         hyperparams: Overrides of the recipe's entries, as rl-zoo3's ``-params`` (or a tuning
@@ -140,12 +171,12 @@ def untrained_model(
 
     from rl_zoo3.exp_manager import ExperimentManager
 
-    from omr_gym.hyperparams import recipe
+    from omr_gym.hyperparams import algorithm, recipe
 
     folder = str(log_folder) if log_folder is not None else tempfile.mkdtemp(prefix="omr-zoo-")
     manager = ExperimentManager(
         argparse.Namespace(),
-        algo,
+        algorithm(algo),
         ENV_ID,
         folder,
         eval_freq=-1,

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from omr_gym import ENV_ID
-from omr_gym.hyperparams import recipe
+from omr_gym.guard import WheelLimitGuard
+from omr_gym.hyperparams import algorithm, recipe, recipes
 from omr_gym.rollout import rollout
 
 pytest.importorskip("rl_zoo3", reason="the zoo extra is not installed (pip install -e .[zoo])")
@@ -33,12 +34,13 @@ def _zoo(*args: str, timeout: float, cwd: Path = ROOT) -> subprocess.CompletedPr
     )
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", recipes())
 def test_recipe_is_an_rl_zoo3_file_for_the_unit_action_scale(algo):
     from torch import nn  # noqa: F401 - rl-zoo3 evaluates policy_kwargs with nn in scope
 
     path = recipe(algo)
     assert path.name == f"{algo}.yml" and path.is_file()
+    assert algorithm(algo) in ALGOS
     entry = yaml.safe_load(path.read_text())[ENV_ID]
     assert entry["policy"] == "MlpPolicy"
     assert int(entry["n_timesteps"]) > 0
@@ -55,8 +57,48 @@ def test_recipe_is_an_rl_zoo3_file_for_the_unit_action_scale(algo):
 
 
 def test_recipe_names_the_shipped_files_only():
-    with pytest.raises(ValueError, match="no shipped recipe for 'a2c'; shipped: ppo, sac, td3"):
+    assert set(ALGOS) <= set(recipes())  # one recipe per algorithm at least
+    with pytest.raises(ValueError, match=f"no shipped recipe for 'a2c'; shipped: {', '.join(recipes())}$"):
         recipe("a2c")
+
+
+def test_a_recipe_trains_the_algorithm_its_name_starts_with():
+    assert [algorithm(name) for name in ("ppo", "SAC", "ppo_guarded")] == ["ppo", "sac", "ppo"]
+    with pytest.raises(ValueError, match="no shipped recipe for 'ppo_nonesuch'"):
+        algorithm("ppo_nonesuch")
+
+
+@pytest.mark.parametrize("algo", recipes())
+def test_a_recipe_trains_behind_the_guard_exactly_when_rl_zoo3_wraps_its_envs_in_it(algo):
+    from rl_zoo3.utils import get_wrapper_class
+
+    from harness.zoo import recipe_hyperparams, trains_behind_guard
+
+    hyperparams = recipe_hyperparams(algo)
+    env = gym.make(ENV_ID, **hyperparams["env_kwargs"])
+    wrapper = get_wrapper_class(hyperparams)  # what rl-zoo3 applies to every training env
+    wrapped = wrapper(env) if wrapper is not None else env
+    layers = []
+    while isinstance(wrapped, gym.Wrapper):
+        layers.append(type(wrapped))
+        wrapped = wrapped.env
+    assert trains_behind_guard(algo) == any(issubclass(layer, WheelLimitGuard) for layer in layers)
+
+
+def test_the_guard_is_found_in_each_of_rl_zoo3s_wrapper_formats(monkeypatch):
+    import harness.zoo as zoo
+
+    formats = [
+        ("omr_gym.guard.WheelLimitGuard", True),
+        ("omr_gym.WheelLimitGuard", True),  # the package's re-export is the same class
+        (["gymnasium.wrappers.ClipReward"], False),
+        (["gymnasium.wrappers.ClipReward", "omr_gym.guard.WheelLimitGuard"], True),
+        ([{"omr_gym.guard.WheelLimitGuard": {}}], True),  # a wrapper with its keyword arguments
+        (None, False),
+    ]
+    for wrappers, guarded in formats:
+        monkeypatch.setattr(zoo, "recipe_hyperparams", lambda algo, w=wrappers: {"env_wrapper": w})
+        assert zoo.trains_behind_guard("ppo") is guarded, wrappers
 
 
 @pytest.mark.slow
