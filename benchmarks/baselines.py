@@ -35,8 +35,8 @@ from harness.baselines import (  # noqa: E402
     train,
     train_seed,
 )
-from harness.zoo import load_agent, recipe_hyperparams  # noqa: E402
-from omr_gym.hyperparams import recipe  # noqa: E402
+from harness.zoo import load_agent, recipe_hyperparams, trains_behind_guard  # noqa: E402
+from omr_gym.hyperparams import recipe, recipes  # noqa: E402
 
 
 def _digest(algo: str, args: argparse.Namespace) -> str:
@@ -48,7 +48,14 @@ def _digest(algo: str, args: argparse.Namespace) -> str:
 def main(argv: list[str] | None = None) -> None:
     """Train what is missing, evaluate it, print the table and draw the learning curves."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algos", nargs="+", default=["ppo", "sac", "td3"])
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=["ppo", "sac", "td3"],
+        choices=recipes(),
+        metavar="RECIPE",
+        help=f"recipes to run, by name (omr_gym/hyperparams/<name>.yml): {', '.join(recipes())}",
+    )
     parser.add_argument("--seeds", type=int, default=3, help="seed indices 0..n-1 (rl-zoo3 seeds 1000, 2000, ...)")
     parser.add_argument("--steps", nargs="*", default=[], help="algo=steps overrides of the recipes' n_timesteps")
     parser.add_argument("--points", type=int, default=6, help="checkpoints on the learning curve")
@@ -90,18 +97,22 @@ def main(argv: list[str] | None = None) -> None:
                 eval_episodes=args.eval_episodes,
             )
             load = os.getloadavg()[0]  # the machine's load at the end of the training
+            guard = trains_behind_guard(algo)  # a policy trained behind the guard acts behind it
             curve = [
-                (n, evaluate_controller(load_agent(z), held_out=False)["paper"]["cost"])
+                (n, evaluate_controller(load_agent(z, guard=guard), held_out=False)["paper"]["cost"])
                 for n, z in checkpoints(run.folder)
             ]
-            last = evaluate_controller(load_agent(run.folder))
+            last = evaluate_controller(load_agent(run.folder, guard=guard))
             curve.append((steps, last["paper"]["cost"]))
             model = selected_model(run.folder)
-            final = evaluate_controller(load_agent(model)) if model.name == "best_model.zip" else last
-            guarded = evaluate_controller(load_agent(model, guard=True))  # what the clipped wheels are worth
+            final = evaluate_controller(load_agent(model, guard=guard)) if model.name == "best_model.zip" else last
+            # Behind the guard: what the clipped wheels are worth; the raw network: its steps over the limit.
+            guarded = final if guard else evaluate_controller(load_agent(model, guard=True))
+            extra = {"raw": evaluate_controller(load_agent(model, guard=False))} if guard else {}
             rows.append({"algo": algo, "seed": seed, "steps": steps, "wall_time_s": run.wall_time_s, "load": load,
+                         "cpu_time_s": run.cpu_time_s,
                          "recipe": digest, "curve": curve, "final": final, "last": last, "guarded": guarded,
-                         "model": model.name, "folder": str(run.folder)})  # fmt: skip
+                         "guard": guard, **extra, "model": model.name, "folder": str(run.folder)})  # fmt: skip
             store.write_text(json.dumps(rows, indent=1))
     digests = {algo: _digest(algo, args) for algo in args.algos}
     selected = [

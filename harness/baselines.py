@@ -15,8 +15,10 @@ ever a training reset seed.  MPC15's episode costs are computed once and cached 
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
+import resource
 import subprocess
 import sys
 import time
@@ -31,7 +33,7 @@ import numpy as np
 from agents.constant import ConstantSpeedAgent
 from harness.zoo import eval_env_kwargs_args, run_directory
 from omr_gym import ENV_ID
-from omr_gym.hyperparams import recipe
+from omr_gym.hyperparams import algorithm, recipe
 from omr_gym.rollout import rollout
 
 __all__ = [
@@ -89,7 +91,9 @@ def evaluate_controller(
     """Episode costs and saturated steps of ``agent`` on the paper scenario and the held-out starts.
 
     Args:
-        agent: A controller (``reset()``, ``act(obs, info) -> u_R`` in m/s).
+        agent: A controller (``reset()``, ``act(obs, info) -> u_R`` in m/s); the envs give it
+            its ``env_observation`` if it has one (a policy trained on another variant), else
+            the extended observation.
         paths: The held-out paths.
         seeds: The held-out reset seeds.
         paper: Run the paper scenario (``reset(options={"scenario": "paper"})`` on the eight).
@@ -103,14 +107,15 @@ def evaluate_controller(
         would flatter it.
     """
     out: dict[str, Any] = {}
+    observation = getattr(agent, "env_observation", OBSERVATION)
     if paper:
-        env = gym.make(ENV_ID, observation=OBSERVATION)
+        env = gym.make(ENV_ID, observation=observation)
         ep = rollout(env, agent, options={"scenario": "paper"})
         out["paper"] = _paper_record(ep)
     if held_out:
         out["held_out"] = {}
         for path in paths:
-            env = gym.make(ENV_ID, path=path, observation=OBSERVATION)
+            env = gym.make(ENV_ID, path=path, observation=observation)
             eps = [rollout(env, agent, seed=seed) for seed in seeds]
             out["held_out"][path] = _held_out_record(eps)
     return out
@@ -169,11 +174,13 @@ class Run:
     """One training run: what it was and where rl-zoo3 wrote it.
 
     Attributes:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        algo: The recipe's name (``"ppo"``, ``"ppo_guarded"``, ...).
         seed: The rl-zoo3 ``--seed``.
         steps: The budget ``-n`` in env steps.
         folder: The run folder (``<log>/<algo>/OMRPathFollow-v0_<id>``).
         wall_time_s: The training's wall time in s.
+        cpu_time_s: The training process's CPU time (user + system) in s: on a shared
+            machine, what the run would take on a core of its own.
     """
 
     algo: str
@@ -181,6 +188,7 @@ class Run:
     steps: int
     folder: Path
     wall_time_s: float
+    cpu_time_s: float = math.nan
 
 
 def train(
@@ -192,7 +200,7 @@ def train(
     eval_freq: int = -1,
     eval_episodes: int = EVAL_EPISODES,
 ) -> Run:
-    """Train ``algo`` from scratch with the shipped recipe: the documented rl-zoo3 command.
+    """Train the shipped recipe ``algo`` from scratch: the documented rl-zoo3 command.
 
     With ``eval_freq`` > 0, rl-zoo3's EvalCallback runs the deterministic policy every
     ``eval_freq`` env steps for ``eval_episodes`` episodes of the recipe's env (its
@@ -201,7 +209,8 @@ def train(
     keeps the best mean return as ``best_model.zip`` (:func:`selected_model`).
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        algo: The recipe's name (:func:`omr_gym.hyperparams.recipe`: ``"ppo"``, ``"sac"``,
+            ``"td3"`` or ``<algorithm>_<variant>``); rl-zoo3's ``--algo`` is its algorithm.
         seed: rl-zoo3's ``--seed`` (:func:`train_seed`).
         steps: The budget in env steps (``-n``).
         log_folder: rl-zoo3's ``-f``.
@@ -217,7 +226,7 @@ def train(
         RuntimeError: rl-zoo3 failed (its output's tail in the message).
     """
     cmd = [
-        sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", ENV_ID, "--gym-packages", "omr_gym",
+        sys.executable, "-m", "rl_zoo3.train", "--algo", algorithm(algo), "--env", ENV_ID, "--gym-packages", "omr_gym",
         "--conf-file", str(recipe(algo)), "-n", str(steps), "--seed", str(seed), "-f", str(log_folder),
         "--save-freq", str(save_freq), "--eval-freq", str(eval_freq), "--eval-episodes", str(eval_episodes),
         "--n-eval-envs", "1", "--num-threads", "1",
@@ -225,12 +234,13 @@ def train(
     ]  # fmt: skip
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
-    start = time.perf_counter()
+    start, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     result = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, check=False)
-    elapsed = time.perf_counter() - start
+    elapsed, after = time.perf_counter() - start, resource.getrusage(resource.RUSAGE_CHILDREN)
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stdout[-2000:]}\n{result.stderr[-3000:]}")
-    return Run(algo, seed, steps, run_directory(log_folder, algo), elapsed)
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+    return Run(algo, seed, steps, run_directory(log_folder, algorithm(algo)), elapsed, cpu)
 
 
 def selected_model(folder: str | os.PathLike[str]) -> Path:
@@ -316,12 +326,21 @@ def _mean_std(values: Sequence[float], digits: int = 3) -> str:
     return f"{v.mean():.{digits}f} ± {v.std():.{digits}f}" if len(v) > 1 else f"{v.mean():.{digits}f}"
 
 
+def _raw(row: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The raw network's evaluation of a run: ``raw`` for a policy rated behind the guard, else ``final``."""
+    return row.get("raw", row["final"])
+
+
 def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> str:
     """The Markdown table of the runs' final models, one line per algorithm (mean ± std over seeds).
 
+    The saturated columns count the raw network's steps over the wheel limit: those of
+    ``final``, or of ``raw`` where the row has one (a recipe trained behind the guard is
+    rated behind it, where no step is over the limit by construction).
+
     Args:
         rows: One per run: ``algo``, ``seed``, ``steps``, ``wall_time_s``, ``final`` (from
-            :func:`evaluate_controller`).
+            :func:`evaluate_controller`), optionally ``raw`` (the same model without the guard).
         reference: MPC15's costs, with ``constant`` (constant u_ref).
 
     Returns:
@@ -347,8 +366,8 @@ def table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) -> st
         mine = [row for row in rows if row["algo"] == algo]
         rs = [ratios(row["final"], reference) for row in mine]
         cells = [_mean_std([r[key] for r in rs]) for key in ("paper", "held_out", "eight", "circle", "random")]
-        sat = _mean_std([row["final"]["paper"]["saturated"] for row in mine], digits=0)
-        held = np.mean([saturated_fraction(row["final"]) for row in mine])
+        sat = _mean_std([_raw(row)["paper"]["saturated"] for row in mine], digits=0)
+        held = np.mean([saturated_fraction(_raw(row)) for row in mine])
         steps = ", ".join(sorted({str(row["steps"]) for row in mine}))
         wall = _mean_std([row["wall_time_s"] for row in mine], digits=0) + " s"
         early = sum(ended_early(row["final"]) for row in mine)
@@ -364,10 +383,10 @@ def seed_table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) 
     """The Markdown table of every run: one line per algorithm and seed, with its wall time and load.
 
     Args:
-        rows: As :func:`table`, optionally with ``load``: the 1-minute load average at the end
-            of the training, and ``guarded``: the final model's :func:`evaluate_controller`
-            behind the wheel-limit guard (u_R clamped to the largest feasible speed, so no
-            wheel is ever clipped).
+        rows: As :func:`table` (the saturated columns are the raw network's), optionally with
+            ``load``: the 1-minute load average at the end of the training, and ``guarded``:
+            the final model's :func:`evaluate_controller` behind the wheel-limit guard (u_R
+            clamped to the largest feasible speed, so no wheel is ever clipped).
         reference: MPC15's costs.
 
     Returns:
@@ -388,7 +407,7 @@ def seed_table(rows: Sequence[Mapping[str, Any]], reference: Mapping[str, Any]) 
             guarded = f"{g['paper']:.3f} / {g['held_out']:.3f}"
         lines.append(
             f"| {row['algo'].upper()} | {row['seed']} | {row['steps']} | {row['wall_time_s']:.0f} s | {load} "
-            f"| {cells} | {row['final']['paper']['saturated']} | {saturated_fraction(row['final']):.1%} "
+            f"| {cells} | {_raw(row)['paper']['saturated']} | {saturated_fraction(_raw(row)):.1%} "
             f"| {ended_early(row['final'])} | {guarded} |"
         )
     return "\n".join(lines)

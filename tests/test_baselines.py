@@ -58,3 +58,44 @@ def test_tables_show_early_ends_and_the_guarded_ratios():
     assert summary.endswith("| 1 of 7 |")
     without = {k: v for k, v in row.items() if k != "guarded"}  # a row from before the guarded column
     assert seed_table([without], reference).splitlines()[-1].endswith("| 1 | - |")
+
+
+def test_a_row_rated_behind_the_guard_shows_its_raw_networks_steps_over_the_limit():
+    reference = _result(10.0, [2.0, 2.0])
+    reference["constant"] = _result(12.0, [3.0, 3.0])
+    guarded = _result(9.5, [2.0, 2.0])
+    guarded["paper"]["saturated"] = 0  # behind the guard no wheel is over the limit
+    raw = _result(9.0, [2.0, 2.0])
+    raw["held_out"]["circle"]["saturated"] = [600, 0]  # 600 of the 6 x 1200 held-out steps
+    row = {"algo": "ppo_guarded", "seed": 1000, "steps": 100, "wall_time_s": 5.0,
+           "final": guarded, "guarded": guarded, "raw": raw}  # fmt: skip
+    per_seed = seed_table([row], reference).splitlines()[-1].split(" | ")
+    assert per_seed[0] == "| PPO_GUARDED" and per_seed[5] == "0.950"  # rated behind the guard
+    assert per_seed[10:12] == ["3", "8.3%"]  # the raw network's paper steps and held-out share
+    summary = table([row], reference).splitlines()[-1].split(" | ")
+    assert summary[4] == "0.950" and summary[9:11] == ["3", "8.3%"]
+
+
+class _ErrorsObservingAgent:
+    """Drives at u_ref and records the observation sizes it was given."""
+
+    env_observation = "errors"
+
+    def __init__(self):
+        self.sizes = set()
+
+    def reset(self):
+        pass
+
+    def act(self, observation, info):
+        self.sizes.add(len(observation))
+        return 0.2
+
+
+def test_the_evaluation_gives_an_agent_the_observation_it_asks_for():
+    from harness.baselines import evaluate_controller
+
+    agent = _ErrorsObservingAgent()
+    result = evaluate_controller(agent, paths=("circle",), seeds=(0,))
+    assert agent.sizes == {3}  # (x_e, y_e, theta_e), not the extended observation's 10 values
+    assert result["paper"]["cost"] > 0 and len(result["held_out"]["circle"]["cost"]) == 1
