@@ -57,6 +57,7 @@ from omr_gym.render import _display_available
 
 __all__ = [
     "ENTRY_POINTS",
+    "ObservationNormalizedAgent",
     "eval_env_kwargs_args",
     "load_agent",
     "main",
@@ -223,8 +224,11 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
 
     The observation variant is read from the run's saved ``env_kwargs``
     (``<run>/OMRPathFollow-v0/config.yml``), else from the policy's observation size.  A run
-    that normalised observations (``vecnormalize.pkl`` with ``norm_obs``) is refused: the
-    agent acts on raw observations.  Reward normalisation only shapes training and is fine.
+    that normalised observations (``normalize`` with ``norm_obs``) gives an
+    :class:`ObservationNormalizedAgent` with the statistics rl-zoo3 saved at the end of the
+    training (``<run>/OMRPathFollow-v0/vecnormalize.pkl``), for the run's final model only:
+    rl-zoo3 keeps no statistics of a checkpoint's or of ``best_model.zip``'s time.  Reward
+    normalisation only shapes training and is ignored.
 
     Args:
         model: A zip (the run's ``OMRPathFollow-v0.zip``, ``best_model.zip`` or a checkpoint
@@ -237,7 +241,8 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
 
     Raises:
         FileNotFoundError: No model there.
-        ValueError: Observation normalisation, or a model that does not fit the env.
+        ValueError: A checkpoint of a run that normalised observations, or a model that does
+            not fit the env.
     """
     import yaml  # PyYAML: only rl-zoo3's files are YAML
 
@@ -257,14 +262,76 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
         normalize = saved.get("normalize", False)
         if isinstance(normalize, str):
             normalize = eval(normalize)
-        if normalize is True or (isinstance(normalize, dict) and normalize.get("norm_obs", True)):
-            raise ValueError(
-                f"{run} normalised observations (VecNormalize): PolicyAgent acts on raw observations; "
-                "train with normalize: \"{'norm_obs': False, 'norm_reward': True}\" or use rl-zoo3's enjoy"
-            )
+        normalized = normalize is True or (isinstance(normalize, dict) and normalize.get("norm_obs", True))
+    else:
+        normalized = False
     if observation not in (None, *OBSERVATION_SIZES):
         raise ValueError(f"{config}: unknown observation {observation!r}")
-    return PolicyAgent.load(path, guard=guard, observation=observation or _observation_of(path), u_max=u_max)
+    if normalized and path.name != f"{ENV_ID}.zip":
+        raise ValueError(
+            f"{path}: the run normalised observations (VecNormalize) and rl-zoo3 saved their statistics "
+            f"for its final model {ENV_ID}.zip only"
+        )
+    agent = PolicyAgent.load(path, guard=guard, observation=observation or _observation_of(path), u_max=u_max)
+    return ObservationNormalizedAgent.load(agent, run / ENV_ID / "vecnormalize.pkl") if normalized else agent
+
+
+class ObservationNormalizedAgent:
+    """A policy trained on VecNormalize's normalised observations, acting on the env's raw ones.
+
+    :meth:`act` gives the policy ``clip((obs - mean) / sqrt(var + epsilon), -clip_obs,
+    clip_obs)`` as float32, VecNormalize's own transformation with the statistics frozen;
+    every other attribute (``env_observation``, ``guard``, ...) is the policy's.
+
+    Args:
+        agent: The policy (:class:`agents.policy.PolicyAgent`).
+        mean: The observation's running mean, one value per entry.
+        var: Its running variance.
+        clip_obs: VecNormalize's ``clip_obs``.
+        epsilon: VecNormalize's ``epsilon``.
+    """
+
+    def __init__(self, agent: Any, mean: Any, var: Any, clip_obs: float, epsilon: float) -> None:
+        import numpy as np
+
+        self.agent = agent
+        self.mean = np.asarray(mean, dtype=float)
+        self.scale = np.sqrt(np.asarray(var, dtype=float) + epsilon)
+        self.clip_obs = float(clip_obs)
+
+    @classmethod
+    def load(cls, agent: Any, statistics: str | os.PathLike[str]) -> ObservationNormalizedAgent:
+        """``agent`` behind the statistics of a ``vecnormalize.pkl`` (rl-zoo3 saves it beside ``config.yml``).
+
+        Raises:
+            ValueError: No such file.
+        """
+        import pickle
+
+        path = Path(statistics)
+        if not path.is_file():
+            raise ValueError(f"{path}: no VecNormalize statistics for a run that normalised observations")
+        with path.open("rb") as f:
+            saved = pickle.load(f)  # VecNormalize pickles without its envs
+        return cls(agent, saved.obs_rms.mean, saved.obs_rms.var, saved.clip_obs, saved.epsilon)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.__dict__["agent"], name)
+
+    def reset(self) -> None:
+        """The policy's reset."""
+        self.agent.reset()
+
+    def normalize(self, observation: Any) -> Any:
+        """The observation as the policy saw it in training (float32)."""
+        import numpy as np
+
+        scaled = (np.asarray(observation, dtype=float) - self.mean) / self.scale
+        return np.clip(scaled, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def act(self, observation: Any, info: Mapping[str, Any]) -> float:
+        """u_R in m/s: the policy's :meth:`~agents.policy.PolicyAgent.act` on the normalised observation."""
+        return float(self.agent.act(self.normalize(observation), info))
 
 
 def _observation_of(zip_path: Path) -> str:

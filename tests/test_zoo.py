@@ -186,3 +186,32 @@ def test_the_module_colon_id_form_is_not_an_rl_zoo3_env_id(tmp_path):
     )  # fmt: skip
     assert result.returncode != 0
     assert f"omr_gym:{ENV_ID} not found in gym registry" in result.stderr
+
+
+def test_a_run_that_normalised_observations_acts_on_raw_ones_through_its_saved_statistics(tmp_path):
+    from harness.zoo import ObservationNormalizedAgent, load_agent, run_directory, untrained_model
+
+    normalize = "{'norm_obs': True, 'norm_reward': True}"
+    model = untrained_model("ppo_guarded", seed=0, log_folder=tmp_path, hyperparams={"normalize": normalize})
+    venv = model.get_vec_normalize_env()
+    venv.reset()
+    for _ in range(50):  # statistics away from the initial (mean 0, var 1)
+        venv.step(np.array([[venv.action_space.sample()[0]] for _ in range(venv.num_envs)], np.float32))
+    run = run_directory(tmp_path, "ppo")
+    model.save(run / f"{ENV_ID}.zip")
+    venv.save(run / ENV_ID / "vecnormalize.pkl")
+    agent = load_agent(run, guard=True)
+    assert isinstance(agent, ObservationNormalizedAgent) and agent.guard and agent.env_observation == "extended"
+    assert not np.allclose(agent.mean, 0.0)
+    env = gym.make(ENV_ID, observation="extended")
+    obs, info = env.reset(seed=3)
+    for _ in range(20):
+        seen = venv.normalize_obs(obs[None, :])  # what the policy saw in training
+        action, _ = model.predict(seen, deterministic=True)
+        expected = min((float(np.clip(action[0, 0], -1.0, 1.0)) + 1.0) * 0.2, 0.999999 * info["max_feasible_speed"])
+        u = agent.act(obs, info)
+        assert u == pytest.approx(expected, rel=1e-4, abs=1e-6)
+        obs, _, _, _, info = env.step(np.array([u], np.float32))
+    model.save(run / "rl_model_100_steps.zip")
+    with pytest.raises(ValueError, match="final model"):
+        load_agent(run / "rl_model_100_steps.zip")
