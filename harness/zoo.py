@@ -316,6 +316,8 @@ class ObservationNormalizedAgent:
         return cls(agent, saved.obs_rms.mean, saved.obs_rms.var, saved.clip_obs, saved.epsilon)
 
     def __getattr__(self, name: str) -> Any:
+        if "agent" not in self.__dict__:  # during copy or unpickling, before __init__'s attributes
+            raise AttributeError(name)
         return getattr(self.__dict__["agent"], name)
 
     def reset(self) -> None:
