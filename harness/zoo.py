@@ -57,11 +57,13 @@ from omr_gym.render import _display_available
 
 __all__ = [
     "ENTRY_POINTS",
+    "ObservationNormalizedAgent",
     "eval_env_kwargs_args",
     "load_agent",
     "main",
     "recipe_hyperparams",
     "run_directory",
+    "trains_behind_guard",
     "untrained_model",
 ]
 
@@ -77,7 +79,8 @@ def recipe_hyperparams(algo: str) -> dict[str, Any]:
     """The shipped recipe of ``algo`` for ``OMRPathFollow-v0``, as the YAML file holds it.
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"`` (any of :func:`omr_gym.hyperparams.recipes`).
+        algo: The recipe's name, any of :func:`omr_gym.hyperparams.recipes`: ``"ppo"``, ``"sac"``,
+            ``"td3"`` or ``<algorithm>_<variant>`` (``"ppo_guarded"``).
 
     Returns:
         The hyperparameters (strings such as ``policy_kwargs`` not yet evaluated;
@@ -95,13 +98,42 @@ def eval_env_kwargs_args(algo: str) -> list[str]:
     """``["--eval-env-kwargs", "key:repr(value)", ...]``: the recipe's env_kwargs for rl-zoo3's eval env.
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        algo: The recipe's name (:func:`recipe_hyperparams`).
 
     Returns:
         The arguments to append to an ``rl_zoo3.train`` command (the module docstring says why).
     """
     kwargs = recipe_hyperparams(algo).get("env_kwargs") or {}
     return ["--eval-env-kwargs", *(f"{key}:{value!r}" for key, value in kwargs.items())] if kwargs else []
+
+
+def trains_behind_guard(algo: str) -> bool:
+    """Whether the recipe trains behind the wheel-limit guard (its ``env_wrapper`` holds it).
+
+    rl-zoo3's ``env_wrapper`` is a wrapper's import path, a list of them, or of one-key dicts
+    ``{path: kwargs}``; the recipe trains behind the guard when one of them is
+    :class:`omr_gym.guard.WheelLimitGuard` (or a subclass).  Such a policy has learned what
+    the guarded robot does, so it is evaluated behind the same guard
+    (``load_agent(..., guard=True)``).
+
+    Args:
+        algo: The recipe's name (:func:`recipe_hyperparams`).
+
+    Returns:
+        True if the recipe's envs are wrapped in the guard.
+    """
+    import importlib
+
+    from omr_gym.guard import WheelLimitGuard
+
+    wrappers = recipe_hyperparams(algo).get("env_wrapper")
+    entries = wrappers if isinstance(wrappers, list) else [wrappers] if wrappers else []
+    for entry in entries:
+        module, _, name = str(next(iter(entry)) if isinstance(entry, dict) else entry).rpartition(".")
+        wrapper = getattr(importlib.import_module(module), name)
+        if isinstance(wrapper, type) and issubclass(wrapper, WheelLimitGuard):
+            return True
+    return False
 
 
 def _conf_env_kwargs(conf_file: str) -> dict[str, Any]:
@@ -126,7 +158,7 @@ def untrained_model(
     builds it.
 
     Args:
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        algo: The recipe's name (:func:`recipe_hyperparams`).
         seed: The seed passed as ``--seed``.
         log_folder: rl-zoo3's ``-f`` (it writes its config there); a temporary folder if None.
         hyperparams: Overrides of the recipe's entries, as rl-zoo3's ``-params`` (or a tuning
@@ -140,12 +172,12 @@ def untrained_model(
 
     from rl_zoo3.exp_manager import ExperimentManager
 
-    from omr_gym.hyperparams import recipe
+    from omr_gym.hyperparams import algorithm, recipe
 
     folder = str(log_folder) if log_folder is not None else tempfile.mkdtemp(prefix="omr-zoo-")
     manager = ExperimentManager(
         argparse.Namespace(),
-        algo,
+        algorithm(algo),
         ENV_ID,
         folder,
         eval_freq=-1,
@@ -192,8 +224,11 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
 
     The observation variant is read from the run's saved ``env_kwargs``
     (``<run>/OMRPathFollow-v0/config.yml``), else from the policy's observation size.  A run
-    that normalised observations (``vecnormalize.pkl`` with ``norm_obs``) is refused: the
-    agent acts on raw observations.  Reward normalisation only shapes training and is fine.
+    that normalised observations (``normalize`` with ``norm_obs``) gives an
+    :class:`ObservationNormalizedAgent` with the statistics rl-zoo3 saved at the end of the
+    training (``<run>/OMRPathFollow-v0/vecnormalize.pkl``), for the run's final model only:
+    rl-zoo3 keeps no statistics of a checkpoint's or of ``best_model.zip``'s time.  Reward
+    normalisation only shapes training and is ignored.
 
     Args:
         model: A zip (the run's ``OMRPathFollow-v0.zip``, ``best_model.zip`` or a checkpoint
@@ -206,7 +241,8 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
 
     Raises:
         FileNotFoundError: No model there.
-        ValueError: Observation normalisation, or a model that does not fit the env.
+        ValueError: A checkpoint of a run that normalised observations, or a model that does
+            not fit the env.
     """
     import yaml  # PyYAML: only rl-zoo3's files are YAML
 
@@ -226,14 +262,78 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
         normalize = saved.get("normalize", False)
         if isinstance(normalize, str):
             normalize = eval(normalize)
-        if normalize is True or (isinstance(normalize, dict) and normalize.get("norm_obs", True)):
-            raise ValueError(
-                f"{run} normalised observations (VecNormalize): PolicyAgent acts on raw observations; "
-                "train with normalize: \"{'norm_obs': False, 'norm_reward': True}\" or use rl-zoo3's enjoy"
-            )
+        normalized = normalize is True or (isinstance(normalize, dict) and normalize.get("norm_obs", True))
+    else:
+        normalized = False
     if observation not in (None, *OBSERVATION_SIZES):
         raise ValueError(f"{config}: unknown observation {observation!r}")
-    return PolicyAgent.load(path, guard=guard, observation=observation or _observation_of(path), u_max=u_max)
+    if normalized and path.name != f"{ENV_ID}.zip":
+        raise ValueError(
+            f"{path}: the run normalised observations (VecNormalize) and rl-zoo3 saved their statistics "
+            f"for its final model {ENV_ID}.zip only"
+        )
+    agent = PolicyAgent.load(path, guard=guard, observation=observation or _observation_of(path), u_max=u_max)
+    return ObservationNormalizedAgent.load(agent, run / ENV_ID / "vecnormalize.pkl") if normalized else agent
+
+
+class ObservationNormalizedAgent:
+    """A policy trained on VecNormalize's normalised observations, acting on the env's raw ones.
+
+    :meth:`act` gives the policy ``clip((obs - mean) / sqrt(var + epsilon), -clip_obs,
+    clip_obs)`` as float32, VecNormalize's own transformation with the statistics frozen;
+    every other attribute (``env_observation``, ``guard``, ...) is the policy's.
+
+    Args:
+        agent: The policy (:class:`agents.policy.PolicyAgent`).
+        mean: The observation's running mean, one value per entry.
+        var: Its running variance.
+        clip_obs: VecNormalize's ``clip_obs``.
+        epsilon: VecNormalize's ``epsilon``.
+    """
+
+    def __init__(self, agent: Any, mean: Any, var: Any, clip_obs: float, epsilon: float) -> None:
+        import numpy as np
+
+        self.agent = agent
+        self.mean = np.asarray(mean, dtype=float)
+        self.scale = np.sqrt(np.asarray(var, dtype=float) + epsilon)
+        self.clip_obs = float(clip_obs)
+
+    @classmethod
+    def load(cls, agent: Any, statistics: str | os.PathLike[str]) -> ObservationNormalizedAgent:
+        """``agent`` behind the statistics of a ``vecnormalize.pkl`` (rl-zoo3 saves it beside ``config.yml``).
+
+        Raises:
+            ValueError: No such file.
+        """
+        import pickle
+
+        path = Path(statistics)
+        if not path.is_file():
+            raise ValueError(f"{path}: no VecNormalize statistics for a run that normalised observations")
+        with path.open("rb") as f:
+            saved = pickle.load(f)  # VecNormalize pickles without its envs
+        return cls(agent, saved.obs_rms.mean, saved.obs_rms.var, saved.clip_obs, saved.epsilon)
+
+    def __getattr__(self, name: str) -> Any:
+        if "agent" not in self.__dict__:  # during copy or unpickling, before __init__'s attributes
+            raise AttributeError(name)
+        return getattr(self.__dict__["agent"], name)
+
+    def reset(self) -> None:
+        """The policy's reset."""
+        self.agent.reset()
+
+    def normalize(self, observation: Any) -> Any:
+        """The observation as the policy saw it in training (float32)."""
+        import numpy as np
+
+        scaled = (np.asarray(observation, dtype=float) - self.mean) / self.scale
+        return np.clip(scaled, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+    def act(self, observation: Any, info: Mapping[str, Any]) -> float:
+        """u_R in m/s: the policy's :meth:`~agents.policy.PolicyAgent.act` on the normalised observation."""
+        return float(self.agent.act(self.normalize(observation), info))
 
 
 def _observation_of(zip_path: Path) -> str:

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from omr_gym import ENV_ID
-from omr_gym.hyperparams import recipe
+from omr_gym.guard import WheelLimitGuard
+from omr_gym.hyperparams import algorithm, recipe, recipes
 from omr_gym.rollout import rollout
 
 pytest.importorskip("rl_zoo3", reason="the zoo extra is not installed (pip install -e .[zoo])")
@@ -33,12 +34,13 @@ def _zoo(*args: str, timeout: float, cwd: Path = ROOT) -> subprocess.CompletedPr
     )
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", recipes())
 def test_recipe_is_an_rl_zoo3_file_for_the_unit_action_scale(algo):
     from torch import nn  # noqa: F401 - rl-zoo3 evaluates policy_kwargs with nn in scope
 
     path = recipe(algo)
     assert path.name == f"{algo}.yml" and path.is_file()
+    assert algorithm(algo) in ALGOS
     entry = yaml.safe_load(path.read_text())[ENV_ID]
     assert entry["policy"] == "MlpPolicy"
     assert int(entry["n_timesteps"]) > 0
@@ -55,8 +57,48 @@ def test_recipe_is_an_rl_zoo3_file_for_the_unit_action_scale(algo):
 
 
 def test_recipe_names_the_shipped_files_only():
-    with pytest.raises(ValueError, match="no shipped recipe for 'a2c'; shipped: ppo, sac, td3"):
+    assert set(ALGOS) <= set(recipes())  # one recipe per algorithm at least
+    with pytest.raises(ValueError, match=f"no shipped recipe for 'a2c'; shipped: {', '.join(recipes())}$"):
         recipe("a2c")
+
+
+def test_a_recipe_trains_the_algorithm_its_name_starts_with():
+    assert [algorithm(name) for name in ("ppo", "SAC", "ppo_guarded")] == ["ppo", "sac", "ppo"]
+    with pytest.raises(ValueError, match="no shipped recipe for 'ppo_nonesuch'"):
+        algorithm("ppo_nonesuch")
+
+
+@pytest.mark.parametrize("algo", recipes())
+def test_a_recipe_trains_behind_the_guard_exactly_when_rl_zoo3_wraps_its_envs_in_it(algo):
+    from rl_zoo3.utils import get_wrapper_class
+
+    from harness.zoo import recipe_hyperparams, trains_behind_guard
+
+    hyperparams = recipe_hyperparams(algo)
+    env = gym.make(ENV_ID, **hyperparams["env_kwargs"])
+    wrapper = get_wrapper_class(hyperparams)  # what rl-zoo3 applies to every training env
+    wrapped = wrapper(env) if wrapper is not None else env
+    layers = []
+    while isinstance(wrapped, gym.Wrapper):
+        layers.append(type(wrapped))
+        wrapped = wrapped.env
+    assert trains_behind_guard(algo) == any(issubclass(layer, WheelLimitGuard) for layer in layers)
+
+
+def test_the_guard_is_found_in_each_of_rl_zoo3s_wrapper_formats(monkeypatch):
+    import harness.zoo as zoo
+
+    formats = [
+        ("omr_gym.guard.WheelLimitGuard", True),
+        ("omr_gym.WheelLimitGuard", True),  # the package's re-export is the same class
+        (["gymnasium.wrappers.ClipReward"], False),
+        (["gymnasium.wrappers.ClipReward", "omr_gym.guard.WheelLimitGuard"], True),
+        ([{"omr_gym.guard.WheelLimitGuard": {}}], True),  # a wrapper with its keyword arguments
+        (None, False),
+    ]
+    for wrappers, guarded in formats:
+        monkeypatch.setattr(zoo, "recipe_hyperparams", lambda algo, w=wrappers: {"env_wrapper": w})
+        assert zoo.trains_behind_guard("ppo") is guarded, wrappers
 
 
 @pytest.mark.slow
@@ -144,3 +186,32 @@ def test_the_module_colon_id_form_is_not_an_rl_zoo3_env_id(tmp_path):
     )  # fmt: skip
     assert result.returncode != 0
     assert f"omr_gym:{ENV_ID} not found in gym registry" in result.stderr
+
+
+def test_a_run_that_normalised_observations_acts_on_raw_ones_through_its_saved_statistics(tmp_path):
+    from harness.zoo import ObservationNormalizedAgent, load_agent, run_directory, untrained_model
+
+    normalize = "{'norm_obs': True, 'norm_reward': True}"
+    model = untrained_model("ppo_guarded", seed=0, log_folder=tmp_path, hyperparams={"normalize": normalize})
+    venv = model.get_vec_normalize_env()
+    venv.reset()
+    for _ in range(50):  # statistics away from the initial (mean 0, var 1)
+        venv.step(np.array([[venv.action_space.sample()[0]] for _ in range(venv.num_envs)], np.float32))
+    run = run_directory(tmp_path, "ppo")
+    model.save(run / f"{ENV_ID}.zip")
+    venv.save(run / ENV_ID / "vecnormalize.pkl")
+    agent = load_agent(run, guard=True)
+    assert isinstance(agent, ObservationNormalizedAgent) and agent.guard and agent.env_observation == "extended"
+    assert not np.allclose(agent.mean, 0.0)
+    env = gym.make(ENV_ID, observation="extended")
+    obs, info = env.reset(seed=3)
+    for _ in range(20):
+        seen = venv.normalize_obs(obs[None, :])  # what the policy saw in training
+        action, _ = model.predict(seen, deterministic=True)
+        expected = min((float(np.clip(action[0, 0], -1.0, 1.0)) + 1.0) * 0.2, 0.999999 * info["max_feasible_speed"])
+        u = agent.act(obs, info)
+        assert u == pytest.approx(expected, rel=1e-4, abs=1e-6)
+        obs, _, _, _, info = env.step(np.array([u], np.float32))
+    model.save(run / "rl_model_100_steps.zip")
+    with pytest.raises(ValueError, match="final model"):
+        load_agent(run / "rl_model_100_steps.zip")
