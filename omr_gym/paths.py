@@ -763,8 +763,8 @@ def random_closed_curve(
         The :class:`StarCurve`, with its t(s) series built.
 
     Raises:
-        ValueError: a parameter out of its range.
-        RuntimeError: if 100 draws in a row exceed ``max_curvature``.
+        ValueError: a parameter out of its range, or ``max_curvature`` too small for the other
+            parameters (100 draws in a row exceeded it).
     """
     low, high = _radius_range(radius_range)
     harmonics = positive_int("harmonics", harmonics)
@@ -785,7 +785,10 @@ def random_closed_curve(
         if peak <= max_curvature:
             curve._build_map()
             return curve
-    raise RuntimeError("could not draw a curve under the curvature bound; raise max_curvature")
+    raise ValueError(
+        f"max_curvature={max_curvature!r} 1/m is too small for radius_range=({low!r}, {high!r}) m and "
+        f"roughness={roughness!r}: 100 draws in a row exceeded it; raise max_curvature or the radii"
+    )
 
 
 class WaypointPath(Path):

@@ -328,3 +328,11 @@ def test_the_curvature_bound_decides_as_before_near_the_bound():
     assert kept.radius == first.radius
     redrawn = random_closed_curve(3, max_curvature=sampled * (1.0 - 1e-12))
     assert redrawn.radius != first.radius and redrawn.max_curvature <= sampled
+
+
+def test_a_curvature_bound_no_curve_can_meet_is_a_value_error():
+    """A bound below a circle's own curvature (1 / radius) can never be met: one line, not a loop."""
+    from omr_gym.paths import random_closed_curve
+
+    with pytest.raises(ValueError, match=r"max_curvature=0.01 1/m is too small for radius_range=\(1.0, 1.6\) m"):
+        random_closed_curve(0, max_curvature=0.01)
