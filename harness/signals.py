@@ -217,6 +217,15 @@ def run_cli(prog: str, main: Callable[[], int]) -> NoReturn:
         status = stop.exit_status
     except SystemExit as exc:  # argparse's --help and its errors
         status = exc.code
+    except Exception:
+        if _Main.signum is None:
+            raise
+        # The stop arrived inside C code that turned it into its own error (an extension
+        # module's import, e.g. NumPy's, fails with an ImportError when a signal interrupts
+        # it): the stop is what happened, so report it as one.
+        stop = Interrupted(_Main.signum)
+        print(f"{prog}: {stop.reason}", file=sys.stderr)
+        status = stop.exit_status
     # Ignored from here on: the interpreter's shutdown puts the default action back on
     # signals that have a Python handler, and a second Ctrl-C would then kill the process.
     for signum in STOP_SIGNALS:

@@ -67,6 +67,36 @@ signals.run_cli("prog", main)
     assert done.stderr.strip() == "still running 1 s after SIGTERM: exiting now"
 
 
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_that_a_library_turned_into_its_own_error_is_still_a_stop(signum):
+    """NumPy's import, interrupted in its C code, fails with an ImportError: the stop wins."""
+    script = f"""
+import os, signal
+from harness import signals
+
+def main():
+    try:
+        os.kill(os.getpid(), {int(signum)})
+        signal.pause()
+    except KeyboardInterrupt:
+        raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+    return 0
+
+signals.run_cli("prog", main)
+"""
+    done = _python(script)
+    assert done.returncode == 128 + signum, done.stderr
+    reason = "interrupted" if signum == signal.SIGINT else "terminated (SIGTERM)"
+    assert done.stderr.strip() == f"prog: {reason}"
+
+
+def test_an_error_without_a_stop_is_not_hidden():
+    done = _python(
+        "from harness import signals\ndef main():\n    raise ImportError('no module x')\nsignals.run_cli('prog', main)"
+    )
+    assert done.returncode == 1 and "ImportError: no module x" in done.stderr
+
+
 @needs_proc
 def test_a_worker_whose_watched_parent_ends_is_sent_sigterm():
     """The watching thread (where the parent-death signal does not apply: here a parent that is not ours)."""
