@@ -124,13 +124,18 @@ def test_policy_agent_matches_sb3_predict(tmp_path):
         obs, _, _, _, info = env.step(agent.act(obs, info))
 
 
-def test_policy_agent_rejects_a_zip_without_metadata(tmp_path):
+def test_policy_agent_reads_a_zip_without_metadata_off_its_spaces(tmp_path):
+    """A plain ``model.save()`` of the default env: the 3-error observation, u_R in m/s."""
     from stable_baselines3 import PPO
 
-    model = PPO("MlpPolicy", gym.make("OMRPathFollow-v0"), device="cpu")
+    env = gym.make("OMRPathFollow-v0")
+    model = PPO("MlpPolicy", env, device="cpu", seed=0)
     model.save(str(tmp_path / "plain.zip"))
-    with pytest.raises(ValueError, match=r"omr_gym\.json"):
-        PolicyAgent.load(tmp_path / "plain.zip")
+    agent = PolicyAgent.load(tmp_path / "plain.zip")
+    assert agent.observation == "errors"
+    obs, info = env.reset(seed=3)
+    expected = float(np.clip(model.predict(obs, deterministic=True)[0][0], 0.0, env.unwrapped.config.u_max))
+    assert agent.act(obs, info) == pytest.approx(expected, rel=1e-5)
 
 
 @pytest.mark.slow
