@@ -30,7 +30,9 @@ __all__ = [
     "td3_layers",
 ]
 
-#: (weight, bias, activation) of one layer of the NumPy forward pass.
+#: (weight, bias, activation) of one layer of the NumPy forward pass.  The kind ``"log_errors"``
+#: is :class:`agents.features.ErrorLogFeatures`: its "weight" holds the scale of each of the
+#: first k inputs, which it appends as :func:`agents.features.log_errors` (its bias is empty).
 Layer = tuple[np.ndarray, np.ndarray, str]
 
 
@@ -88,6 +90,11 @@ def forward(layers: list[Layer], observation: np.ndarray) -> np.ndarray:
     """
     h = observation
     for w, b, act in layers:
+        if act == "log_errors":
+            from agents.features import log_errors  # its module imports torch only for the extractor class
+
+            h = np.concatenate([h, log_errors(h[..., : w.shape[0]], w, np)], axis=-1)
+            continue
         h = h @ w.T + b
         if act == "tanh":
             h = np.tanh(h)
@@ -99,13 +106,23 @@ def forward(layers: list[Layer], observation: np.ndarray) -> np.ndarray:
 def ppo_layers(model: Any) -> list[Layer]:
     """:func:`numpy_mlp` of a PPO policy whose mean action is its MLP's output, nothing more.
 
+    With an :class:`agents.features.ErrorLogFeatures` extractor the layers start with its
+    ``"log_errors"`` layer (:data:`Layer`).
+
     Raises:
-        ValueError: ``squash_output=True`` or a features extractor other than SB3's flatten.
+        ValueError: ``squash_output=True`` or a features extractor other than SB3's flatten
+            and :class:`agents.features.ErrorLogFeatures`.
     """
+    from agents.features import ErrorLogFeatures
+
     policy = model.policy
     if policy.squash_output:
         raise ValueError("a policy with squash_output=True is not supported (its action is a rescaled tanh)")
-    _check_flatten(policy.pi_features_extractor)
+    extractor = policy.pi_features_extractor
+    if isinstance(extractor, ErrorLogFeatures):
+        scales = np.full(extractor.count, extractor.scale)
+        return [(scales, np.zeros(0), "log_errors"), *numpy_mlp(policy)]
+    _check_flatten(extractor)
     return numpy_mlp(policy)
 
 

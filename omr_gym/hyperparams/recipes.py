@@ -25,7 +25,9 @@ too).  What rl-zoo3 does with each key, and so what :func:`sb3` does:
 - ``normalize``: ``True``, a dict or a string of Python (``"{'norm_obs': False, ...}"``) are
   ``VecNormalize``'s keyword arguments, with the algorithm's ``gamma`` when the recipe has one.
 - ``policy_kwargs``, ``replay_buffer_class``, ``replay_buffer_kwargs``: a string is Python,
-  evaluated with ``nn`` (``torch.nn``) and ``th`` (``torch``) in scope.
+  evaluated with ``nn`` (``torch.nn``), ``th`` (``torch``) and ``importlib`` in scope (rl-zoo3's
+  module imports all three; ``importlib.import_module('agents.features').ErrorLogFeatures``
+  names a class outside torch).
 - ``env_wrapper``, ``vec_env_wrapper``: a dotted class name, ``{name: kwargs}``, or a list of
   those, applied in order (each env, then the vectorised env).
 - ``noise_type`` (``normal``, ``ornstein-uhlenbeck``), ``noise_std``: the ``action_noise``.
@@ -295,15 +297,15 @@ def _algorithm(name: str, explicit: bool) -> str:
 
 
 def _python(key: str, text: str) -> Any:
-    """A recipe's Python string evaluated as rl-zoo3 evaluates it, with ``nn`` and ``th`` in scope."""
+    """A recipe's Python string evaluated as rl-zoo3 evaluates it, with ``nn``, ``th`` and ``importlib`` in scope."""
     import torch  # torch: policy_kwargs name its classes (nn.Tanh, th.optim.Adam)
     from torch import nn
 
-    scope = {"nn": nn, "th": torch, "torch": torch, "dict": dict, "list": list, "tuple": tuple}
+    scope = {"nn": nn, "th": torch, "torch": torch, "importlib": importlib, "dict": dict, "list": list, "tuple": tuple}
     try:
         return eval(text, {"__builtins__": {}}, scope)
     except Exception as error:
-        raise ValueError(f"{key} {text!r} is not valid Python with nn and th in scope: {error}") from None
+        raise ValueError(f"{key} {text!r} is not valid Python with nn, th and importlib in scope: {error}") from None
 
 
 class LinearDecay:

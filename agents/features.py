@@ -1,0 +1,88 @@
+"""Policy inputs that resolve the small path errors: log-scaled copies of x_e, y_e, theta_e.
+
+Once on the path, the errors (x_e, y_e in m, theta_e in rad; the first three observation
+values) are of order 1e-3 and below, while in a start transient they are of order 0.1-1.5.
+An MLP on the raw observation has to tell "on the path" from "almost on the path" from a
+change of a few thousandths in inputs of order one, which PPO did not learn (docs/baselines.md,
+"Learning the on-path switch").  :class:`ErrorLogFeatures` is an SB3 features extractor that
+passes the observation on unchanged and appends
+
+    sign(e) * log(1 + |e| / scale)
+
+for each of its first ``count`` values e: about e / scale for |e| << scale, and growing with
+log |e| above it, so 1e-4, 1e-3 and 1e-2 are inputs a unit apart rather than 0.01 apart.
+The observation space of the env is unchanged (the extractor belongs to the network), so the
+model zip is a policy of the usual ``"extended"`` (or ``"errors"``) observation.
+
+Use it from an rl-zoo3 recipe's ``policy_kwargs`` (rl-zoo3 and :func:`omr_gym.hyperparams.sb3`
+evaluate that string with ``importlib`` in scope)::
+
+    policy_kwargs: "dict(features_extractor_class=importlib.import_module('agents.features').ErrorLogFeatures,
+                         features_extractor_kwargs=dict(scale=1e-3), ...)"
+
+:func:`agents.mlp.ppo_layers` copies it into the NumPy forward pass as a ``"log_errors"``
+layer (:func:`log_errors` is the one formula both use).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import torch
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+__all__ = ["DEFAULT_COUNT", "DEFAULT_SCALE", "ErrorLogFeatures", "log_errors"]
+
+#: The error scale in m (and rad) below which the log feature is linear.
+DEFAULT_SCALE = 1e-3
+#: The observation values transformed: x_e, y_e, theta_e.
+DEFAULT_COUNT = 3
+
+
+def log_errors(errors: Any, scale: Any, xp: Any) -> Any:
+    """``sign(e) * log1p(|e| / scale)``, element-wise, for NumPy (``xp=np``) or torch (``xp=torch``).
+
+    Args:
+        errors: The errors e (m or rad), an array or tensor whose last axis matches ``scale``.
+        scale: The scale(s) in the errors' units, positive.
+        xp: The array module: ``numpy`` or ``torch``.
+
+    Returns:
+        The features, dimensionless, same shape as ``errors``.
+    """
+    return xp.sign(errors) * xp.log1p(xp.abs(errors) / scale)
+
+
+class ErrorLogFeatures(BaseFeaturesExtractor):
+    """The observation followed by :func:`log_errors` of its first ``count`` values.
+
+    Args:
+        observation_space: The env's 1-D Box observation space.
+        scale: The error scale in m / rad (default :data:`DEFAULT_SCALE`), positive and finite.
+        count: How many leading observation values get a log copy (default 3: x_e, y_e,
+            theta_e), from 1 to the observation's size.
+
+    Raises:
+        ValueError: A space that is not a 1-D Box, a bad ``scale`` or ``count``.
+    """
+
+    def __init__(
+        self, observation_space: gym.spaces.Space, scale: float = DEFAULT_SCALE, count: int = DEFAULT_COUNT
+    ) -> None:
+        if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"observation_space must be a 1-D Box, got {observation_space!r}")
+        size = int(observation_space.shape[0])
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a positive finite number (m, rad), got {scale!r}")
+        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= size:
+            raise ValueError(f"count must be an integer from 1 to the observation size {size}, got {count!r}")
+        super().__init__(observation_space, features_dim=size + count)
+        self.scale = float(scale)
+        self.count = count
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        """The features (B, n + count) of observations (B, n)."""
+        flat = observations.flatten(1).float()
+        return torch.cat([flat, log_errors(flat[:, : self.count], self.scale, torch)], dim=1)
