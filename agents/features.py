@@ -9,8 +9,10 @@ passes the observation on unchanged and appends
 
     sign(e) * log(1 + |e| / scale)
 
-for each of its first ``count`` values e: about e / scale for |e| << scale, and growing with
-log |e| above it, so 1e-4, 1e-3 and 1e-2 are inputs a unit apart rather than 0.01 apart.
+times ``gain`` for each of its first ``count`` values e: about gain e / scale for |e| << scale,
+and growing with log |e| above it, so 1e-4, 1e-3 and 1e-2 are inputs about gain log(10) apart
+rather than 0.01 apart.  ``gain = 1 / log(1 + 1 / scale)`` keeps the features within
+[-1, 1] for errors up to 1 m (rad), the range of the other inputs.
 The observation space of the env is unchanged (the extractor belongs to the network), so the
 model zip is a policy of the usual ``"extended"`` (or ``"errors"``) observation.
 
@@ -63,26 +65,33 @@ class ErrorLogFeatures(BaseFeaturesExtractor):
         scale: The error scale in m / rad (default :data:`DEFAULT_SCALE`), positive and finite.
         count: How many leading observation values get a log copy (default 3: x_e, y_e,
             theta_e), from 1 to the observation's size.
+        gain: The factor on the features (default 1), positive and finite.
 
     Raises:
         ValueError: A space that is not a 1-D Box, a bad ``scale`` or ``count``.
     """
 
     def __init__(
-        self, observation_space: gym.spaces.Space, scale: float = DEFAULT_SCALE, count: int = DEFAULT_COUNT
+        self,
+        observation_space: gym.spaces.Space,
+        scale: float = DEFAULT_SCALE,
+        count: int = DEFAULT_COUNT,
+        gain: float = 1.0,
     ) -> None:
         if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
             raise ValueError(f"observation_space must be a 1-D Box, got {observation_space!r}")
         size = int(observation_space.shape[0])
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
-            raise ValueError(f"scale must be a positive finite number (m, rad), got {scale!r}")
+        for name, value in (("scale", scale), ("gain", gain)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
         if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= size:
             raise ValueError(f"count must be an integer from 1 to the observation size {size}, got {count!r}")
         super().__init__(observation_space, features_dim=size + count)
         self.scale = float(scale)
         self.count = count
+        self.gain = float(gain)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         """The features (B, n + count) of observations (B, n)."""
         flat = observations.flatten(1).float()
-        return torch.cat([flat, log_errors(flat[:, : self.count], self.scale, torch)], dim=1)
+        return torch.cat([flat, self.gain * log_errors(flat[:, : self.count], self.scale, torch)], dim=1)

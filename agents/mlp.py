@@ -32,7 +32,8 @@ __all__ = [
 
 #: (weight, bias, activation) of one layer of the NumPy forward pass.  The kind ``"log_errors"``
 #: is :class:`agents.features.ErrorLogFeatures`: its "weight" holds the scale of each of the
-#: first k inputs, which it appends as :func:`agents.features.log_errors` (its bias is empty).
+#: first k inputs, which it appends as :func:`agents.features.log_errors`, and its "bias" the
+#: gain on each.
 Layer = tuple[np.ndarray, np.ndarray, str]
 
 
@@ -93,7 +94,7 @@ def forward(layers: list[Layer], observation: np.ndarray) -> np.ndarray:
         if act == "log_errors":
             from agents.features import log_errors  # its module imports torch only for the extractor class
 
-            h = np.concatenate([h, log_errors(h[..., : w.shape[0]], w, np)], axis=-1)
+            h = np.concatenate([h, b * log_errors(h[..., : w.shape[0]], w, np)], axis=-1)
             continue
         h = h @ w.T + b
         if act == "tanh":
@@ -121,7 +122,7 @@ def ppo_layers(model: Any) -> list[Layer]:
     extractor = policy.pi_features_extractor
     if isinstance(extractor, ErrorLogFeatures):
         scales = np.full(extractor.count, extractor.scale)
-        return [(scales, np.zeros(0), "log_errors"), *numpy_mlp(policy)]
+        return [(scales, np.full(extractor.count, extractor.gain), "log_errors"), *numpy_mlp(policy)]
     _check_flatten(extractor)
     return numpy_mlp(policy)
 

@@ -40,13 +40,13 @@ def test_the_torch_and_numpy_formula_agree():
 
 def test_the_extractor_appends_the_log_of_the_leading_values():
     space = gym.make("OMRPathFollow-v0", observation="extended").observation_space
-    extractor = ErrorLogFeatures(space, scale=1e-3, count=2)
+    extractor = ErrorLogFeatures(space, scale=1e-3, count=2, gain=0.5)
     assert extractor.features_dim == 12
     obs = torch.as_tensor(np.random.default_rng(1).uniform(-0.01, 0.01, (4, 10)), dtype=torch.float32)
     out = extractor(obs)
     assert out.shape == (4, 12)
     torch.testing.assert_close(out[:, :10], obs)
-    torch.testing.assert_close(out[:, 10:], torch.sign(obs[:, :2]) * torch.log1p(obs[:, :2].abs() / 1e-3))
+    torch.testing.assert_close(out[:, 10:], 0.5 * torch.sign(obs[:, :2]) * torch.log1p(obs[:, :2].abs() / 1e-3))
 
 
 @pytest.mark.parametrize(
@@ -55,6 +55,7 @@ def test_the_extractor_appends_the_log_of_the_leading_values():
         ({"scale": 0.0}, "scale must be a positive finite number"),
         ({"scale": float("nan")}, "scale must be a positive finite number"),
         ({"scale": True}, "scale must be a positive finite number"),
+        ({"gain": -1.0}, "gain must be a positive finite number"),
         ({"count": 0}, "count must be an integer from 1 to the observation size 3"),
         ({"count": 4}, "count must be an integer from 1 to the observation size 3"),
         ({"count": 2.0}, "count must be an integer"),
@@ -72,7 +73,7 @@ def test_a_space_that_is_not_a_flat_box_is_refused():
 
 
 def test_the_numpy_copy_of_a_ppo_with_the_extractor_reproduces_torch():
-    model = _ppo(gym.make("OMRPathFollow-v0", observation="extended"), scale=1e-3)
+    model = _ppo(gym.make("OMRPathFollow-v0", observation="extended"), scale=1e-3, gain=0.2)
     layers = ppo_layers(model)
     assert layers[0][2] == "log_errors"
     scales = np.array([1.0, 1e-2, 1e-3, 1, 1, 1, 1, 1, 1, 1])  # small errors: where the log matters
