@@ -28,12 +28,13 @@ layer (:func:`log_errors` is the one formula both use).
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
 import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+from omr_gym.validation import positive_float, positive_int
 
 __all__ = ["DEFAULT_COUNT", "DEFAULT_SCALE", "ErrorLogFeatures", "log_errors"]
 
@@ -62,10 +63,10 @@ class ErrorLogFeatures(BaseFeaturesExtractor):
 
     Args:
         observation_space: The env's 1-D Box observation space.
-        scale: The error scale in m / rad (default :data:`DEFAULT_SCALE`), positive and finite.
+        scale: The error scale in m / rad (default :data:`DEFAULT_SCALE`), positive.
         count: How many leading observation values get a log copy (default 3: x_e, y_e,
             theta_e), from 1 to the observation's size.
-        gain: The factor on the features (default 1), positive and finite.
+        gain: The factor on the features (default 1), positive.
 
     Raises:
         ValueError: A space that is not a 1-D Box, a bad ``scale`` or ``count``.
@@ -81,15 +82,13 @@ class ErrorLogFeatures(BaseFeaturesExtractor):
         if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
             raise ValueError(f"observation_space must be a 1-D Box, got {observation_space!r}")
         size = int(observation_space.shape[0])
-        for name, value in (("scale", scale), ("gain", gain)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= size:
-            raise ValueError(f"count must be an integer from 1 to the observation size {size}, got {count!r}")
-        super().__init__(observation_space, features_dim=size + count)
-        self.scale = float(scale)
-        self.count = count
-        self.gain = float(gain)
+        scale, gain = positive_float("scale", scale), positive_float("gain", gain)
+        if positive_int("count", count) > size:
+            raise ValueError(f"count must be at most the observation size {size}, got {count!r}")
+        super().__init__(observation_space, features_dim=size + int(count))
+        self.scale = scale
+        self.count = int(count)
+        self.gain = gain
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         """The features (B, n + count) of observations (B, n)."""

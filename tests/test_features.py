@@ -52,12 +52,12 @@ def test_the_extractor_appends_the_log_of_the_leading_values():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"scale": 0.0}, "scale must be a positive finite number"),
-        ({"scale": float("nan")}, "scale must be a positive finite number"),
-        ({"scale": True}, "scale must be a positive finite number"),
-        ({"gain": -1.0}, "gain must be a positive finite number"),
-        ({"count": 0}, "count must be an integer from 1 to the observation size 3"),
-        ({"count": 4}, "count must be an integer from 1 to the observation size 3"),
+        ({"scale": 0.0}, "scale must be positive"),
+        ({"scale": float("nan")}, "scale must be finite"),
+        ({"scale": True}, "scale must be a number"),
+        ({"gain": -1.0}, "gain must be positive"),
+        ({"count": 0}, "count must be a positive integer"),
+        ({"count": 4}, "count must be at most the observation size 3"),
         ({"count": 2.0}, "count must be an integer"),
     ],
 )
