@@ -217,3 +217,34 @@ def _ppo_improves_the_return(PPO, evaluate_policy):
     assert after > before + 0.1 * abs(before), (before, after)
     action, _ = model.predict(env.reset(), deterministic=True)
     assert action.shape == (8, 1)
+
+
+def test_the_slots_an_info_mask_leaves_out_hold_what_the_sync_env_puts_there():
+    """Zeros (False for booleans) in numeric arrays and None in object arrays, not stale values.
+
+    A partial reset of sub-env 0 staggers the episodes; at the step where sub-envs 1 and 2
+    are reset (next-step autoreset, their 6 steps done) their infos have only the reset keys,
+    so the step keys' masks leave slots 1 and 2 out, and the reset keys' masks slot 0:
+    Gymnasium's ``SyncVectorEnv`` fills those slots with its empty value, and a sum over an
+    array without its mask must not count them.
+    """
+    envs = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", max_episode_steps=6)
+    action = np.full((3, 1), 0.35, np.float32)  # fast enough to command wheels over q_max
+    envs.reset(seed=0)
+    for _ in range(3):
+        envs.step(action)
+    envs.reset(options={"reset_mask": np.array([True, False, False])})
+    partial = {}
+    for _ in range(6):
+        info = envs.step(action)[4]
+        partial = {key: info["_" + key] for key in info if "_" + key in info and not info["_" + key].all()}
+        if partial:
+            break
+    assert {"cost", "wheel_speeds_commanded", "saturated", "path"} <= set(partial)
+    for key, mask in partial.items():
+        left_out = info[key][~mask]
+        if info[key].dtype == object:
+            assert all(value is None for value in left_out), key
+        else:
+            assert not np.any(left_out), key
+    assert partial["cost"].tolist() == [True, False, False] and partial["path"].tolist() == [False, True, True]
