@@ -71,13 +71,13 @@ def run_snippet(code: str, folder: Path) -> dict[str, Any]:
 
 
 def _line(label: str, result: dict[str, Any], reference: dict[str, Any]) -> str:
-    from harness.baselines import ended_early, ratios, saturated_fraction
+    from harness.baselines import ended_early, episodes, ratios, saturated_fraction
 
     r = ratios(result, reference)
     return (
         f"{label}: {r['held_out']:.3f} x MPC15 (eight {r['eight']:.3f}, circle {r['circle']:.3f}, "
         f"random {r['random']:.3f}); steps over q_max {saturated_fraction(result):.1%}; "
-        f"ended early {ended_early(result)} of 60"
+        f"ended early {ended_early(result)} of {episodes(result)}"
     )
 
 
