@@ -380,12 +380,8 @@ def train(options: TrainOptions) -> Path:
         RunDirError: the run directory could not take a file (the model is kept elsewhere).
     """
     start = time.perf_counter()
-    try:
+    with _disk_errors_as(f"cannot create a run directory in {options.output_dir}"):
         run_dir = create_run_dir(options)
-    except OSError as exc:
-        if not _disk_error(exc):
-            raise
-        raise RunDirError(f"cannot create a run directory in {options.output_dir}: {os_error_text(exc)}") from exc
     _say(f"run directory: {run_dir}")
     with _keeping_model(options, run_dir, start) as kept:
         model = kept["model"] = _start(options, run_dir)
@@ -462,6 +458,17 @@ class RunDirError(RuntimeError):
 
 def _disk_error(exc: OSError) -> bool:
     return exc.errno in DISK_ERRORS
+
+
+@contextlib.contextmanager
+def _disk_errors_as(what: str, then: str = "") -> Iterator[None]:
+    """A full or vanished disk inside becomes a one-line :class:`RunDirError`: ``what``, the cause, ``then``."""
+    try:
+        yield
+    except OSError as exc:
+        if not _disk_error(exc):
+            raise
+        raise RunDirError(f"{what}: {os_error_text(exc)}{then}") from exc
 
 
 def keep_model(model: BaseAlgorithm, options: TrainOptions, run_dir: Path, exc: OSError) -> RunDirError:
@@ -567,12 +574,8 @@ def resume(plan: Resume) -> Path:
         {"checkpoint": str(plan.checkpoint), "timesteps": plan.timesteps, "total_timesteps": options.total_timesteps},
     ]
     options = dataclasses.replace(options, extra={**options.extra, "resumed": resumed})
-    try:
+    with _disk_errors_as(f"cannot write {run_dir / 'args.json'}", "; nothing trained"):
         write_text_atomic(run_dir / "args.json", json.dumps(options.to_json(), indent=2))
-    except OSError as exc:
-        if not _disk_error(exc):
-            raise
-        raise RunDirError(f"cannot write {run_dir / 'args.json'}: {os_error_text(exc)}; nothing trained") from exc
     _say(f"run directory: {run_dir}; resuming from step {plan.timesteps} of {options.total_timesteps}")
     with _keeping_model(options, run_dir, start) as kept:
         torch.set_num_threads(1)

@@ -295,6 +295,27 @@ def test_a_model_the_run_directory_refuses_is_kept_resumable(tmp_path, monkeypat
     assert plan.timesteps == 0 and plan.options.total_timesteps == 256 and plan.run_dir == kept.parent.parent
 
 
+def test_a_run_directory_the_disk_refuses_is_one_line_and_trains_nothing(tmp_path, monkeypatch):
+    import harness.pipeline as pipeline
+    from harness.train_options import TrainOptions
+
+    full = OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "runs"))
+    trained = []
+    monkeypatch.setattr(pipeline, "create_run_dir", lambda options: (_ for _ in ()).throw(full))
+    monkeypatch.setattr(pipeline, "_start", lambda *args: trained.append(args))
+    with pytest.raises(pipeline.RunDirError) as error:
+        pipeline.train(TrainOptions(output_dir=str(tmp_path / "runs")))
+    assert (
+        str(error.value)
+        == f"cannot create a run directory in {tmp_path / 'runs'}: {tmp_path / 'runs'}: No space left on device"
+    )
+    assert trained == [] and error.value.kept is None
+    other = PermissionError(errno.EACCES, os.strerror(errno.EACCES))  # not a disk's failure: raised as it is
+    monkeypatch.setattr(pipeline, "create_run_dir", lambda options: (_ for _ in ()).throw(other))
+    with pytest.raises(PermissionError):
+        pipeline.train(TrainOptions(output_dir=str(tmp_path / "runs")))
+
+
 @needs_proc
 def test_a_checkpoint_killed_mid_write_leaves_the_previous_one_loadable_and_resumable(tmp_path):
     """SIGKILL while a checkpoint is being written: the earlier checkpoints are whole, the new one absent."""
