@@ -188,9 +188,9 @@ class OutputDir:
     path: Path
 
     @classmethod
-    def check(cls, out: str | os.PathLike[str], option: str = "--out") -> OutputDir:
-        """The folder after :func:`check_output_dir` (raises :class:`OutputDirError`)."""
-        return cls(check_output_dir(out, option))
+    def check(cls, out: str | os.PathLike[str] | OutputDir, option: str = "--out") -> OutputDir:
+        """The folder after :func:`check_output_dir` (raises :class:`OutputDirError`); an OutputDir as it is."""
+        return out if isinstance(out, OutputDir) else cls(check_output_dir(out, option))
 
     def publish(self, files: dict[str, bytes], owned: Sequence[str] = ()) -> list[Path]:
         """Put ``files`` ({relative name: content}) into the folder as one run's output.

@@ -253,7 +253,7 @@ def write_outputs(
     Returns:
         The files written.
     """
-    out = out_dir if isinstance(out_dir, OutputDir) else OutputDir.check(out_dir)
+    out = OutputDir.check(out_dir)
     figures = _figures(run, config) if plots else {}
     doc = results_document(run, config, command, elapsed_s, run_id, list(figures))
     files = {

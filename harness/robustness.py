@@ -533,7 +533,7 @@ def write_table(
     run_id: str = "",
 ) -> tuple[str, list[os.PathLike[str]]]:
     """Write robustness_table.md and robustness_table.json; returns (the tables, the files)."""
-    folder = out if isinstance(out, OutputDir) else OutputDir.check(out)
+    folder = OutputDir.check(out)
     doc = table_document(run, command, elapsed_s, run_id)
     tables = format_table(doc)
     files = {
@@ -680,7 +680,7 @@ def write_sweep(
     Only these files are touched (``--out docs`` rewrites them there; the table in
     docs/robustness.md is a copy made by hand).
     """
-    folder = out if isinstance(out, OutputDir) else OutputDir.check(out)
+    folder = OutputDir.check(out)
     doc = sweep_document(run, command, elapsed_s, run_id)
     tables = format_sweep(doc)
     files = {

@@ -334,7 +334,7 @@ def write_scores(
     run_id: str = "",
 ) -> tuple[str, list[os.PathLike[str]]]:
     """Write results.json and scores.md together; returns (the tables, the files)."""
-    folder = out if isinstance(out, OutputDir) else OutputDir.check(out)
+    folder = OutputDir.check(out)
     doc = scores_document(run, config, command, elapsed_s, run_id)
     files = {SCORES_FILES[0]: json_text(doc).encode(), SCORES_FILES[1]: scores_markdown(doc).encode()}
     return format_scores(doc), list(folder.publish(files))

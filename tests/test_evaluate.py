@@ -420,6 +420,7 @@ def test_two_runs_on_one_out_leave_one_runs_files(tmp_path):
 def test_publish_swaps_in_every_file_of_a_run(tmp_path):
     out = OutputDir.check(tmp_path / "new" / "out")
     assert not (tmp_path / "new").exists()  # checking creates nothing
+    assert OutputDir.check(out) is out  # a checked folder is not checked again
     out.publish({"a.txt": b"1", "figures/x.png": b"2", "figures/y.png": b"3"}, owned=["figures/*.png"])
     written = out.publish({"a.txt": b"4", "figures/y.png": b"5"}, owned=["figures/*.png"])
     assert written == [out.path / "a.txt", out.path / "figures" / "y.png"]
