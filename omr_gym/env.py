@@ -8,13 +8,13 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from omr_gym.backend import MATH, new_named
+from omr_gym.backend import MATH, Triple, new_named
 from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import max_feasible_speed, tracking_errors
-from omr_gym.cost import StageCost, over_limit, stage_cost
+from omr_gym.cost import over_limit, stage_cost
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
-from omr_gym.info import TRUTH_KEY, TRUTH_NAMES, state_info, step_info
+from omr_gym.info import float_info, float_truth
 from omr_gym.observation import action_space, observation_space, observe, speed_from_action
 from omr_gym.paths import Path
 from omr_gym.perturbation import PlantState, measure
@@ -149,10 +149,8 @@ class OMRPathFollowEnv(gym.Env):
         self._plant = None if cfg.plant.nominal else PlantState(cfg.plant, cfg.robot, cfg.dt, 1)
         self._history = cfg.observation is Observation.EXTENDED_HISTORY and self._plant is not None
         self._drive = ideal_drive(cfg.robot)  # the episode's wheels; a perturbed robot's are drawn at reset
-        # The paper's robot's info["truth"] in its key order, with its constant fields filled in
-        # once (each step copies it and fills in the rest).
-        self._truth_template = dict.fromkeys(TRUTH_NAMES)
-        self._truth_template.update(q_max=cfg.robot.q_max, wheel_distance=self._drive.wheel_distance)
+        self._q_max = cfg.robot.q_max  # the paper's robot's info["truth"] constants
+        self._wheel_distance = cfg.robot.wheel_distance
         self._state: State | None = None  # the true (x, y, theta, s), float64
         self._measured: State | None = None  # what the robot measures (the true state when nominal)
         self._ev: LawEvaluation | None = None  # the law at the measured state: what the robot computes
@@ -179,7 +177,7 @@ class OMRPathFollowEnv(gym.Env):
             self._plant.reset(0, self.np_random)
             self._drive = self._plant.drive((0.0, 0.0, 0.0), 0)
         self._sense(state)
-        info = self._info(None, None)  # nothing has moved yet
+        info = self._info(None)  # nothing has moved yet
         info["path"] = self.path
         if self.render_mode == "human":
             self.render()
@@ -204,42 +202,29 @@ class OMRPathFollowEnv(gym.Env):
         drive = self._drive
         cost = stage_cost(cfg, true_ev, u_act, MATH, None if plant is None else drive.limit_ratio * cfg.robot.q_max)
         moved = advance(state, u_act, ev.law, cfg, self._saturation, drive, MATH)
-        if plant is None:  # the paper's robot moves as its controller believes
-            believed, truth = moved, None
-        else:
-            believed, truth = self._plant_step(ev, u_act, moved, drive)
-        s = float(moved.s)
-        true_new = self._sense(new_named(State, (float(moved.x), float(moved.y), float(moved.theta), s)))
+        x, y, theta, s = moved[:4]
+        believed = None if plant is None else self._plant_step(ev, u_act, moved, drive)
+        s = float(s)
+        true_new = self._sense(new_named(State, (float(x), float(y), float(theta), s)))
         off_path, path_end = episode_end(cfg, self.path, true_new, s, MATH)
-        info = self._info(truth, (u_act, ev, believed, cost))
-        info["action"] = u_R  # the u_R chosen (under a delay it acts later)
-        info["off_path"] = off_path
-        info["path_end"] = path_end
+        # the u_R chosen is info["action"] (under a delay it acts later)
+        info = self._info((ev.law, u_act, moved, believed, cost, u_R, off_path, path_end))
         if self.render_mode == "human":
             self.render()
         return self._observe(), -cost.total, bool(off_path or path_end), False, info
 
     # ------------------------------------------------------------------ stages
-    def _plant_step(
-        self, ev: LawEvaluation, u_act: float, moved: Advance, drive: Drive
-    ) -> tuple[Advance, dict[str, Any]]:
-        """A perturbed robot's step: its motors' new state, its nominal model's view, the truth's fields.
+    def _plant_step(self, ev: LawEvaluation, u_act: float, moved: Advance, drive: Drive) -> tuple[Triple, Triple]:
+        """A perturbed robot's step: its motors' new state and its nominal model's view of the step.
 
-        Returns the step as the controller's nominal model sees it (the strategy at the
-        nominal limit and nominal P(0)) and the truth's per-step fields.
+        Returns the wheel speeds applied and the body velocity as the controller's nominal
+        model sees them (the strategy at the nominal limit and nominal P(0)).
         """
         if drive.lag is not None:  # the motors' state at the end of the step
             m1, m2, m3 = moved.motor
             self._drive = drive._replace(motor=(float(m1), float(m2), float(m3)))
         _, applied, _, _, body = drive_wheels(ev.law, u_act, self.config.robot, self._saturation, None, MATH)
-        truth = {
-            "wheel_speeds_applied": np.array(moved.applied, dtype=float),
-            "wheel_speeds_motor": np.array(moved.motor, dtype=float),
-            "wheel_speeds_effective": np.array(moved.effective, dtype=float),
-            "body_velocity": np.array(moved.body, dtype=float),
-            "saturated": bool(over_limit(ev.law, u_act, drive.limit_ratio * self.config.robot.q_max)),
-        }
-        return moved._replace(applied=applied, body=body), truth
+        return applied, body
 
     def _sense(self, state: State) -> LawEvaluation:
         """Take the true state: measure the pose, evaluate the law there and the true errors (returned)."""
@@ -258,49 +243,91 @@ class OMRPathFollowEnv(gym.Env):
         self._u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max, MATH)
         return true_ev
 
-    def _info(
-        self, truth: dict[str, Any] | None, step: tuple[float, LawEvaluation, Advance, StageCost] | None
-    ) -> dict[str, Any]:
+    def _info(self, step: tuple[Any, ...] | None) -> dict[str, Any]:
         """The info at the measured state (the state keys), the step's keys and ``info["truth"]``.
 
-        ``truth``: a perturbed robot's per-step truth fields (None on the paper's robot, whose
-        measured keys are the true ones); ``step``: (u_R acting, the law at the sampling
-        instant, the believed step, its cost), None at reset.
+        Every array of the info is a view of one new float64 array (one allocation, not
+        eleven); on the paper's robot the truth's arrays are the measured keys' own (shared,
+        not copied).  ``step``: None at reset; else (the law at the sampling instant,
+        u_R acting, the step, the perturbed robot's believed (applied, body) or None, its
+        cost, the u_R chosen, off_path, path_end).
         """
-        measured, drive = self._measured, self._drive
-        assert measured is not None and self._ev is not None
-        info = state_info(measured.x, measured.y, measured.theta, measured.s, self._ev, self._u_feasible, MATH)
-        info[TRUTH_KEY] = None  # its place in the key order
-        if step is not None:
-            step_info(*step, MATH, into=info)
-        if truth is None and self._plant is None:  # the measured keys are the true ones: shared, not copied
-            if step is None:
-                applied = motor = effective = np.zeros(3)
-                body, saturated = np.zeros(3), False
-            else:
-                applied = motor = effective = info["wheel_speeds_applied"]
-                body, saturated = info["body_velocity"], info["saturated"]
-            info[TRUTH_KEY] = truth = self._truth_template.copy()
-            truth["pose"] = info["pose"]
-            truth["tracking_errors"] = info["tracking_errors"]
-            truth["traction"] = _FULL_TRACTION.copy()
-            truth["wheel_speeds_applied"] = applied
-            truth["wheel_speeds_motor"] = motor
-            truth["wheel_speeds_effective"] = effective
-            truth["body_velocity"] = body
-            truth["saturated"] = saturated
-            return info
-        state, tev = self._state, self._true_ev
+        x, y, theta, s = self._measured  # type: ignore[misc]
+        ev, plant = self._ev, self._plant
+        assert ev is not None
+        head = (x, y, theta, ev.x_e, ev.y_e, ev.theta_e)
+        if plant is None:  # the measured keys are the true ones: shared, not copied
+            if step is None:  # nothing has moved yet
+                v = np.array(head + _NOMINAL_AT_REST, _FLOAT64)
+                pose, errors, wheels, body, traction = v[:3], v[3:6], v[6:9], v[9:12], v[12:]
+                truth = float_truth(
+                    pose, errors, self._q_max, self._wheel_distance, traction, wheels, wheels, wheels, body, False
+                )
+                return float_info(s, pose, errors, self._u_feasible, truth)
+            law, u_act, moved, _, cost, action, off_path, path_end = step
+            _, _, _, _, commanded, applied, _, _, body = moved
+            u, w, _ = body
+            v = np.array((*head, *commanded, *applied, *body, 1.0, 1.0, 1.0), _FLOAT64)
+            pose, errors, commanded, applied, body, traction = v[:3], v[3:6], v[6:9], v[9:12], v[12:15], v[15:]
+            truth = float_truth(
+                pose,
+                errors,
+                self._q_max,
+                self._wheel_distance,
+                traction,
+                applied,
+                applied,
+                applied,
+                body,
+                cost.saturated,
+            )
+            step_keys = (commanded, applied, body, u, w, u_act, law.k_s, action, cost, off_path, path_end)
+            return float_info(s, pose, errors, self._u_feasible, truth, step_keys)
+        state, tev, drive = self._state, self._true_ev, self._drive
         assert state is not None and tev is not None
-        info[TRUTH_KEY] = {
-            "pose": np.array((state.x, state.y, state.theta)),
-            "tracking_errors": np.array((tev.x_e, tev.y_e, tev.theta_e)),
-            "q_max": drive.limit_ratio * self.config.robot.q_max,
-            "wheel_distance": drive.wheel_distance,
-            "traction": np.array(drive.traction),
-            **(_at_rest() if truth is None else truth),
-        }
-        return info
+        true_q_max = drive.limit_ratio * self.config.robot.q_max
+        true_head = (*head, state.x, state.y, state.theta, tev.x_e, tev.y_e, tev.theta_e, *drive.traction)
+        if step is None:
+            v = np.array(true_head + _PERTURBED_AT_REST, _FLOAT64)
+            pose, errors, true_pose, true_errors, traction = v[:3], v[3:6], v[6:9], v[9:12], v[12:15]
+            applied, motor, effective, body = v[15:18], v[18:21], v[21:24], v[24:]
+            truth = float_truth(
+                true_pose,
+                true_errors,
+                true_q_max,
+                drive.wheel_distance,
+                traction,
+                applied,
+                motor,
+                effective,
+                body,
+                False,
+            )
+            return float_info(s, pose, errors, self._u_feasible, truth)
+        law, u_act, moved, believed, cost, action, off_path, path_end = step
+        believed_applied, believed_body = believed
+        u, w, _ = believed_body
+        _, _, _, _, commanded, applied, motor, effective, body = moved
+        v = np.array(
+            (*true_head, *applied, *motor, *effective, *body, *commanded, *believed_applied, *believed_body), _FLOAT64
+        )
+        pose, errors, true_pose, true_errors, traction = v[:3], v[3:6], v[6:9], v[9:12], v[12:15]
+        applied, motor, effective, body = v[15:18], v[18:21], v[21:24], v[24:27]
+        saturated = bool(over_limit(law, u_act, true_q_max))
+        truth = float_truth(
+            true_pose,
+            true_errors,
+            true_q_max,
+            drive.wheel_distance,
+            traction,
+            applied,
+            motor,
+            effective,
+            body,
+            saturated,
+        )
+        step_keys = (v[27:30], v[30:33], v[33:], u, w, u_act, law.k_s, action, cost, off_path, path_end)
+        return float_info(s, pose, errors, self._u_feasible, truth, step_keys)
 
     def _observe(self) -> np.ndarray:
         """The observation at the measured state (with the commands in flight if asked for)."""
@@ -365,21 +392,15 @@ class OMRPathFollowEnv(gym.Env):
             self._renderer = None
 
 
-#: The nominal traction factors (copied into each info: Gymnasium's checker wants infos that share no object).
-_FULL_TRACTION = np.ones(3)
+#: The float64 dtype as an object: passed by position, the quickest ``np.array`` call.
+_FLOAT64 = np.dtype(float)
+#: The paper's robot's truth at reset after the pose and errors: wheel speeds and body velocity
+#: at rest, full traction.
+_NOMINAL_AT_REST = (0.0,) * 6 + (1.0,) * 3
+#: A perturbed robot's at reset after its poses, errors and traction: the four wheel and body fields at rest.
+_PERTURBED_AT_REST = (0.0,) * 12
 #: The single env's index in its PlantState.
 _FIRST = np.zeros(1, dtype=np.int64)
-
-
-def _at_rest() -> dict[str, Any]:
-    """The truth's per-step fields at reset (nothing has moved yet), as new objects."""
-    return {
-        "wheel_speeds_applied": np.zeros(3),
-        "wheel_speeds_motor": np.zeros(3),
-        "wheel_speeds_effective": np.zeros(3),
-        "body_velocity": np.zeros(3),
-        "saturated": False,
-    }
 
 
 def _scalar_action(action: Any) -> float:

@@ -19,6 +19,7 @@ fields :data:`TRUTH_FIELDS` in both envs: values of the stated shapes in the sin
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -37,6 +38,8 @@ __all__ = [
     "TRUTH_NAMES",
     "EpisodeEnd",
     "InfoKey",
+    "float_info",
+    "float_truth",
     "state_info",
     "step_info",
     "truth_info",
@@ -125,10 +128,11 @@ STEP_KEYS = tuple(k.name for k in INFO_KEYS if k.when == "step")
 def state_info(
     x: Value, y: Value, theta: Value, s: Value, ev: LawEvaluation, u_feasible: Value, xp: Namespace = NUMPY
 ) -> dict[str, Any]:
-    """The ``"state"`` keys at pose (x, y, theta) and arc length s (pass copies of arrays)."""
-    if xp.name == "math":  # floats: both vectors are views of one new array (one allocation, not two)
-        values = np.array((x, y, theta, ev.x_e, ev.y_e, ev.theta_e), _FLOAT64)
-        return {"s": s, "pose": values[:3], "tracking_errors": values[3:], "max_feasible_speed": u_feasible}
+    """The ``"state"`` keys at pose (x, y, theta) and arc length s, on arrays (the batched env).
+
+    The single env builds the same keys on floats with :func:`float_info`.  ``x``, ``y``,
+    ``theta`` and the errors are stacked into new arrays; pass a copy of ``s`` and ``u_feasible``.
+    """
     return {
         "s": s,
         "pose": xp.stack((x, y, theta)),
@@ -143,38 +147,111 @@ def step_info(
     step: Advance,
     cost: StageCost,
     xp: Namespace = NUMPY,
-    into: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The ``"step"`` keys of a step, except the episode-end keys.
+    """The ``"step"`` keys of a step on arrays (the batched env), except the episode-end keys.
 
     The step has forward velocity u_R from the state where ``ev`` was evaluated, moves as
     ``step`` (on a perturbed robot: with the wheel speeds and body velocity the controller
     believes, its nominal model's) and costs ``cost``; ``off_path`` and ``path_end``
-    (:class:`EpisodeEnd`) are known only at the next state.  ``into``: a dict to add the keys
-    to, in order, and return (the single env's info: no second dict to copy from); None for a
-    new dict.
+    (:class:`EpisodeEnd`) are known only at the next state.  The single env builds the same
+    keys on floats with :func:`float_info`.
     """
     _, _, _, _, commanded, applied, _, _, body = step  # unpacked: cheaper than named look-ups per step
     u, v, _ = body
-    keys: dict[str, Any] = {} if into is None else into
-    if xp.name == "math":  # floats: the three vectors are views of one new array
-        values = np.array((*commanded, *applied, *body), _FLOAT64)
-        keys["wheel_speeds_commanded"] = values[:3]
-        keys["wheel_speeds_applied"] = values[3:6]
-        keys["body_velocity"] = values[6:]
-    else:
-        keys["wheel_speeds_commanded"] = xp.stack(commanded)
-        keys["wheel_speeds_applied"] = xp.stack(applied)
-        keys["body_velocity"] = xp.stack(body)
-    keys["saturated"] = cost.saturated
-    keys["speed"] = xp.hypot(u, v)
-    keys["virtual_vehicle_speed"] = ev.law.k_s * u_R
-    keys["action"] = u_R
-    keys["cost_tracking"] = cost.tracking
-    keys["cost_speed"] = cost.speed
-    keys["cost_wheel"] = cost.wheel
-    keys["cost"] = cost.constraint
-    return keys
+    return {
+        "wheel_speeds_commanded": xp.stack(commanded),
+        "wheel_speeds_applied": xp.stack(applied),
+        "body_velocity": xp.stack(body),
+        "saturated": cost.saturated,
+        "speed": xp.hypot(u, v),
+        "virtual_vehicle_speed": ev.law.k_s * u_R,
+        "action": u_R,
+        "cost_tracking": cost.tracking,
+        "cost_speed": cost.speed,
+        "cost_wheel": cost.wheel,
+        "cost": cost.constraint,
+    }
+
+
+def float_info(
+    s: float,
+    pose: np.ndarray,
+    errors: np.ndarray,
+    u_feasible: float,
+    truth: dict[str, Any],
+    step: tuple[Any, ...] | None = None,
+) -> dict[str, Any]:
+    """The single env's info: the keys of :func:`state_info` and :func:`step_info` on floats, in one dict.
+
+    Args:
+        s: the arc length in m.
+        pose: the measured pose (3,), a new array (or a view of one made for this info).
+        errors: the measured path-frame errors (3,), likewise.
+        u_feasible: the largest feasible u_R in m/s at the state.
+        truth: ``info["truth"]`` (:func:`float_truth`).
+        step: None at reset; on a step (commanded, applied, body, u, v, u_R, k_s, action,
+            cost, off_path, path_end): the wheel speeds (3,) arrays and the body velocity
+            (3,) array as the controller believes them, its u and v as floats (m/s), u_R
+            acting in m/s, the law's k_s at the sampling instant, the u_R chosen in m/s, the
+            :class:`StageCost` and the :class:`EpisodeEnd` flags.
+
+    Returns:
+        A new dict, its keys in :data:`INFO_KEYS`' order (``"path"`` is the caller's).
+    """
+    if step is None:
+        return {"s": s, "pose": pose, "tracking_errors": errors, "max_feasible_speed": u_feasible, TRUTH_KEY: truth}
+    commanded, applied, body, u, v, u_R, k_s, action, cost, off_path, path_end = step
+    return {
+        "s": s,
+        "pose": pose,
+        "tracking_errors": errors,
+        "max_feasible_speed": u_feasible,
+        TRUTH_KEY: truth,
+        "wheel_speeds_commanded": commanded,
+        "wheel_speeds_applied": applied,
+        "body_velocity": body,
+        "saturated": cost.saturated,
+        "speed": math.hypot(u, v),
+        "virtual_vehicle_speed": k_s * u_R,
+        "action": action,
+        "cost_tracking": cost.tracking,
+        "cost_speed": cost.speed,
+        "cost_wheel": cost.wheel,
+        "cost": cost.constraint,
+        "off_path": off_path,
+        "path_end": path_end,
+    }
+
+
+def float_truth(
+    pose: np.ndarray,
+    errors: np.ndarray,
+    q_max: float,
+    wheel_distance: float,
+    traction: np.ndarray,
+    applied: np.ndarray,
+    motor: np.ndarray,
+    effective: np.ndarray,
+    body: np.ndarray,
+    saturated: bool,
+) -> dict[str, Any]:
+    """The single env's ``info["truth"]``: a new dict of the :data:`TRUTH_FIELDS` in their order.
+
+    The arrays are the caller's (new ones, or views of one made for this step; on the paper's
+    robot the measured keys' own arrays, shared, not copied).
+    """
+    return {
+        "pose": pose,
+        "tracking_errors": errors,
+        "q_max": q_max,
+        "wheel_distance": wheel_distance,
+        "traction": traction,
+        "wheel_speeds_applied": applied,
+        "wheel_speeds_motor": motor,
+        "wheel_speeds_effective": effective,
+        "body_velocity": body,
+        "saturated": saturated,
+    }
 
 
 def truth_info(masks: np.ndarray | None = None, **values: Any) -> dict[str, Any]:
