@@ -53,7 +53,16 @@ def _stack_columns(values: Any) -> np.ndarray:
     Written as a loop of column assignments, which is several times quicker for the batched
     env's few (N,) arrays and scalars than stacking broadcast views.
     """
-    out = np.empty((*np.shape(values[0]), len(values)))
+    first = values[0]
+    if isinstance(first, np.ndarray) and first.ndim == 1:  # the batched env's (N,) arrays: out[:, j], no Ellipsis
+        out = np.empty((first.shape[0], len(values)))
+        try:
+            for j, v in enumerate(values):
+                out[:, j] = v
+            return out
+        except ValueError:  # shapes that only broadcast together
+            pass
+    out = np.empty((*np.shape(first), len(values)))
     try:  # the usual case: every value has the first one's shape
         for j, v in enumerate(values):
             out[..., j] = v

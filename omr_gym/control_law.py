@@ -61,7 +61,8 @@ def tracking_errors(
     """
     dx, dy = x - frame.x, y - frame.y
     c, s = xp.cos(frame.phi), xp.sin(frame.phi)
-    return c * dx + s * dy, -s * dx + c * dy, wrap_angle(theta - frame.theta_d, xp)
+    # c dy - s dx is -s dx + c dy exactly (IEEE: x - y = x + -y; + commutes), one negation fewer
+    return c * dx + s * dy, c * dy - s * dx, wrap_angle(theta - frame.theta_d, xp)
 
 
 def pose_from_errors(

@@ -270,11 +270,10 @@ def _at_limit(q: Triple, within: Value, ratio: Value, saturation: SaturationFn, 
         return out[0], out[1], out[2]
     stacked = xp.stack(q)
     if isinstance(ratio, float) and ratio == 1.0:  # the full limit (the paper's robot)
-        saturated = saturation(stacked)
-    else:
+        out = saturation(stacked)  # rows within the limit come back as they are (every strategy's rule)
+    else:  # r sat(q / r) is not q bit for bit where q is within the limit: keep those rows
         r = np.asarray(ratio, dtype=float)[..., None]
-        saturated = saturation(stacked / r) * r
-    out = np.where(np.asarray(within)[..., None], stacked, saturated)
+        out = np.where(np.asarray(within)[..., None], stacked, saturation(stacked / r) * r)
     return out[..., 0], out[..., 1], out[..., 2]
 
 

@@ -11,8 +11,8 @@ import numpy as np
 from omr_gym.backend import MATH, Triple, new_named
 from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
-from omr_gym.control_law import max_feasible_speed, tracking_errors
-from omr_gym.cost import over_limit, stage_cost
+from omr_gym.control_law import LawOutput, max_feasible_speed, tracking_errors
+from omr_gym.cost import StageCost, over_limit, stage_cost
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
 from omr_gym.info import float_info, float_truth
 from omr_gym.observation import action_space, observation_space, observe, speed_from_action
@@ -177,7 +177,7 @@ class OMRPathFollowEnv(gym.Env):
             self._plant.reset(0, self.np_random)
             self._drive = self._plant.drive((0.0, 0.0, 0.0), 0)
         self._sense(state)
-        info = self._info(None)  # nothing has moved yet
+        info = self._info()  # nothing has moved yet
         info["path"] = self.path
         if self.render_mode == "human":
             self.render()
@@ -202,13 +202,13 @@ class OMRPathFollowEnv(gym.Env):
         drive = self._drive
         cost = stage_cost(cfg, true_ev, u_act, MATH, None if plant is None else drive.limit_ratio * cfg.robot.q_max)
         moved = advance(state, u_act, ev.law, cfg, self._saturation, drive, MATH)
-        x, y, theta, s = moved[:4]
+        x, y, theta, s, _, _, _, _, _ = moved
         believed = None if plant is None else self._plant_step(ev, u_act, moved, drive)
         s = float(s)
         true_new = self._sense(new_named(State, (float(x), float(y), float(theta), s)))
         off_path, path_end = episode_end(cfg, self.path, true_new, s, MATH)
         # the u_R chosen is info["action"] (under a delay it acts later)
-        info = self._info((ev.law, u_act, moved, believed, cost, u_R, off_path, path_end))
+        info = self._info(ev.law, u_act, moved, believed, cost, u_R, off_path, path_end)
         if self.render_mode == "human":
             self.render()
         return self._observe(), -cost.total, bool(off_path or path_end), False, info
@@ -240,94 +240,76 @@ class OMRPathFollowEnv(gym.Env):
             x_e, y_e, theta_e = tracking_errors(state.x, state.y, state.theta, ev.frame, MATH)
             true_ev = ev._replace(x_e=x_e, y_e=y_e, theta_e=theta_e)
         self._true_ev = true_ev
-        self._u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max, MATH)
+        self._u_feasible = max_feasible_speed(ev.law, self._q_max, MATH)
         return true_ev
 
-    def _info(self, step: tuple[Any, ...] | None) -> dict[str, Any]:
+    def _info(
+        self,
+        law: LawOutput | None = None,
+        u_act: float = 0.0,
+        moved: Advance | None = None,
+        believed: tuple[Triple, Triple] | None = None,
+        cost: StageCost | None = None,
+        action: float = 0.0,
+        off_path: bool = False,
+        path_end: bool = False,
+    ) -> dict[str, Any]:
         """The info at the measured state (the state keys), the step's keys and ``info["truth"]``.
 
         Every array of the info is a view of one new float64 array (one allocation, not
         eleven); on the paper's robot the truth's arrays are the measured keys' own (shared,
-        not copied).  ``step``: None at reset; else (the law at the sampling instant,
-        u_R acting, the step, the perturbed robot's believed (applied, body) or None, its
-        cost, the u_R chosen, off_path, path_end).
+        not copied).  At reset no argument is given; on a step: the law at the sampling
+        instant, u_R acting, the step, the perturbed robot's believed (applied, body) (None
+        on the paper's robot), its cost, the u_R chosen and the episode-end flags.
         """
         x, y, theta, s = self._measured  # type: ignore[misc]
         ev, plant = self._ev, self._plant
         assert ev is not None
-        head = (x, y, theta, ev.x_e, ev.y_e, ev.theta_e)
         if plant is None:  # the measured keys are the true ones: shared, not copied
-            if step is None:  # nothing has moved yet
-                v = np.array(head + _NOMINAL_AT_REST, _FLOAT64)
-                pose, errors, wheels, body, traction = v[:3], v[3:6], v[6:9], v[9:12], v[12:]
-                truth = float_truth(
-                    pose, errors, self._q_max, self._wheel_distance, traction, wheels, wheels, wheels, body, False
-                )
+            q_max, wheel_distance = self._q_max, self._wheel_distance
+            if law is None or moved is None or cost is None:  # at reset: nothing has moved yet
+                a = np.array((x, y, theta, ev.x_e, ev.y_e, ev.theta_e, *_NOMINAL_AT_REST), _FLOAT64)
+                pose, errors, wheels, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:]
+                truth = float_truth(pose, errors, q_max, wheel_distance, traction, wheels, wheels, wheels, body, False)
                 return float_info(s, pose, errors, self._u_feasible, truth)
-            law, u_act, moved, _, cost, action, off_path, path_end = step
-            _, _, _, _, commanded, applied, _, _, body = moved
-            u, w, _ = body
-            v = np.array((*head, *commanded, *applied, *body, 1.0, 1.0, 1.0), _FLOAT64)
-            pose, errors, commanded, applied, body, traction = v[:3], v[3:6], v[6:9], v[9:12], v[12:15], v[15:]
+            _, _, _, _, q_c, q_a, _, _, w = moved  # floats: the step's wheel speeds and body velocity
+            u, v, _ = w
+            a = np.array((x, y, theta, ev.x_e, ev.y_e, ev.theta_e, *q_c, *q_a, *w, 1.0, 1.0, 1.0), _FLOAT64)
+            pose, errors, commanded, applied, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:15], a[15:]
+            saturated = cost.saturated
             truth = float_truth(
-                pose,
-                errors,
-                self._q_max,
-                self._wheel_distance,
-                traction,
-                applied,
-                applied,
-                applied,
-                body,
-                cost.saturated,
+                pose, errors, q_max, wheel_distance, traction, applied, applied, applied, body, saturated
             )
-            step_keys = (commanded, applied, body, u, w, u_act, law.k_s, action, cost, off_path, path_end)
-            return float_info(s, pose, errors, self._u_feasible, truth, step_keys)
+            return float_info(
+                s, pose, errors, self._u_feasible, truth, commanded, applied, body, u, v, u_act, law.k_s, action, cost,
+                off_path, path_end,
+            )  # fmt: skip
         state, tev, drive = self._state, self._true_ev, self._drive
         assert state is not None and tev is not None
-        true_q_max = drive.limit_ratio * self.config.robot.q_max
-        true_head = (*head, state.x, state.y, state.theta, tev.x_e, tev.y_e, tev.theta_e, *drive.traction)
-        if step is None:
-            v = np.array(true_head + _PERTURBED_AT_REST, _FLOAT64)
-            pose, errors, true_pose, true_errors, traction = v[:3], v[3:6], v[6:9], v[9:12], v[12:15]
-            applied, motor, effective, body = v[15:18], v[18:21], v[21:24], v[24:]
+        q_max = drive.limit_ratio * self.config.robot.q_max  # the true limit
+        head = (x, y, theta, ev.x_e, ev.y_e, ev.theta_e, state.x, state.y, state.theta, tev.x_e, tev.y_e, tev.theta_e)
+        if law is None or moved is None or cost is None or believed is None:  # at reset
+            a = np.array((*head, *drive.traction, *_PERTURBED_AT_REST), _FLOAT64)
+            pose, errors, true_pose, true_errors, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:15]
+            applied, motor, effective, body = a[15:18], a[18:21], a[21:24], a[24:]
             truth = float_truth(
-                true_pose,
-                true_errors,
-                true_q_max,
-                drive.wheel_distance,
-                traction,
-                applied,
-                motor,
-                effective,
-                body,
-                False,
+                true_pose, true_errors, q_max, drive.wheel_distance, traction, applied, motor, effective, body, False
             )
             return float_info(s, pose, errors, self._u_feasible, truth)
-        law, u_act, moved, believed, cost, action, off_path, path_end = step
-        believed_applied, believed_body = believed
-        u, w, _ = believed_body
-        _, _, _, _, commanded, applied, motor, effective, body = moved
-        v = np.array(
-            (*true_head, *applied, *motor, *effective, *body, *commanded, *believed_applied, *believed_body), _FLOAT64
-        )
-        pose, errors, true_pose, true_errors, traction = v[:3], v[3:6], v[6:9], v[9:12], v[12:15]
-        applied, motor, effective, body = v[15:18], v[18:21], v[21:24], v[24:27]
-        saturated = bool(over_limit(law, u_act, true_q_max))
+        q_believed, w_believed = believed  # floats: the nominal model's applied speeds and body velocity
+        u, v, _ = w_believed
+        _, _, _, _, q_c, q_a, q_m, q_e, w = moved  # and the plant's
+        a = np.array((*head, *drive.traction, *q_a, *q_m, *q_e, *w, *q_c, *q_believed, *w_believed), _FLOAT64)
+        pose, errors, true_pose, true_errors, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:15]
+        applied, motor, effective, body = a[15:18], a[18:21], a[21:24], a[24:27]
+        saturated = bool(over_limit(law, u_act, q_max))
         truth = float_truth(
-            true_pose,
-            true_errors,
-            true_q_max,
-            drive.wheel_distance,
-            traction,
-            applied,
-            motor,
-            effective,
-            body,
-            saturated,
+            true_pose, true_errors, q_max, drive.wheel_distance, traction, applied, motor, effective, body, saturated
         )
-        step_keys = (v[27:30], v[30:33], v[33:], u, w, u_act, law.k_s, action, cost, off_path, path_end)
-        return float_info(s, pose, errors, self._u_feasible, truth, step_keys)
+        return float_info(
+            s, pose, errors, self._u_feasible, truth, a[27:30], a[30:33], a[33:], u, v, u_act, law.k_s, action, cost,
+            off_path, path_end,
+        )  # fmt: skip
 
     def _observe(self) -> np.ndarray:
         """The observation at the measured state (with the commands in flight if asked for)."""
@@ -349,7 +331,7 @@ class OMRPathFollowEnv(gym.Env):
 
     def _check_action(self, action: Any) -> float:
         if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":
-            value = float(action[0])
+            value = float(action.item())  # item(): the element as a Python float, without a NumPy scalar
         else:
             value = _scalar_action(action)
         if not math.isfinite(value):

@@ -84,6 +84,8 @@ _FLOAT64 = np.dtype(float)
 
 #: The field names of ``info["truth"]``, in order.
 TRUTH_NAMES: tuple[str, ...] = tuple(name for name, _, _, _ in TRUTH_FIELDS)
+#: Their masks' names in the batched env (Gymnasium's ``"_" + field``).
+_TRUTH_MASKS = tuple("_" + name for name in TRUTH_NAMES)
 
 INFO_KEYS: tuple[InfoKey, ...] = (
     InfoKey("s", "m", (), "state", "arc length of the virtual vehicle (unwrapped on closed paths)"),
@@ -179,7 +181,17 @@ def float_info(
     errors: np.ndarray,
     u_feasible: float,
     truth: dict[str, Any],
-    step: tuple[Any, ...] | None = None,
+    commanded: np.ndarray | None = None,
+    applied: np.ndarray | None = None,
+    body: np.ndarray | None = None,
+    u: float = 0.0,
+    v: float = 0.0,
+    u_R: float = 0.0,
+    k_s: float = 0.0,
+    action: float = 0.0,
+    cost: StageCost | None = None,
+    off_path: bool = False,
+    path_end: bool = False,
 ) -> dict[str, Any]:
     """The single env's info: the keys of :func:`state_info` and :func:`step_info` on floats, in one dict.
 
@@ -189,18 +201,23 @@ def float_info(
         errors: the measured path-frame errors (3,), likewise.
         u_feasible: the largest feasible u_R in m/s at the state.
         truth: ``info["truth"]`` (:func:`float_truth`).
-        step: None at reset; on a step (commanded, applied, body, u, v, u_R, k_s, action,
-            cost, off_path, path_end): the wheel speeds (3,) arrays and the body velocity
-            (3,) array as the controller believes them, its u and v as floats (m/s), u_R
-            acting in m/s, the law's k_s at the sampling instant, the u_R chosen in m/s, the
-            :class:`StageCost` and the :class:`EpisodeEnd` flags.
+        commanded: None at reset (the state keys only); on a step the wheel speeds commanded, (3,).
+        applied: the wheel speeds applied as the controller believes them, (3,).
+        body: the body velocity as the controller believes it, (3,).
+        u: its u in m/s, as a float.
+        v: its v in m/s, as a float.
+        u_R: u_R acting over the step in m/s.
+        k_s: the law's k_s at the sampling instant.
+        action: the u_R chosen in m/s (under a delay it acts later).
+        cost: the step's :class:`StageCost`.
+        off_path: :class:`EpisodeEnd`'s flags.
+        path_end: likewise.
 
     Returns:
         A new dict, its keys in :data:`INFO_KEYS`' order (``"path"`` is the caller's).
     """
-    if step is None:
+    if commanded is None or cost is None:
         return {"s": s, "pose": pose, "tracking_errors": errors, "max_feasible_speed": u_feasible, TRUTH_KEY: truth}
-    commanded, applied, body, u, v, u_R, k_s, action, cost, off_path, path_end = step
     return {
         "s": s,
         "pose": pose,
@@ -265,5 +282,5 @@ def truth_info(masks: np.ndarray | None = None, **values: Any) -> dict[str, Any]
     """
     if masks is None:
         return values
-    values.update({"_" + name: masks for name in TRUTH_NAMES})
+    values.update(dict.fromkeys(_TRUTH_MASKS, masks))
     return values

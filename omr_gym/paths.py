@@ -582,7 +582,8 @@ class FigureEight(_ClosedAnalyticPath):
     def curve(self, t, xp=NUMPY):
         """Position (Eq. 14) and its first two derivatives in t."""
         a, b = self.a, self.b
-        st, ct, s2, c2 = xp.sin(t), xp.cos(t), xp.sin(2.0 * t), xp.cos(2.0 * t)
+        t2 = 2.0 * t
+        st, ct, s2, c2 = xp.sin(t), xp.cos(t), xp.sin(t2), xp.cos(t2)
         return a * st, b * s2, a * ct, 2.0 * b * c2, -a * st, -4.0 * b * s2
 
 

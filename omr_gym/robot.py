@@ -94,7 +94,8 @@ def wheel_speeds(u: Value, v: Value, omega: Value, params: RobotParams) -> tuple
     Works on floats, NumPy arrays (any shape) and CasADi symbols alike.
     """
     c, s, L = params._wheel_terms
-    return (c * u + s * v + L * omega, -c * u + s * v + L * omega, -v + L * omega)
+    sv, rot = s * v, L * omega  # shared by the wheels: computed once (the same floats as written out per wheel)
+    return (c * u + sv + rot, -c * u + sv + rot, rot - v)  # rot - v is -v + rot exactly (IEEE: x - y = x + -y)
 
 
 def body_from_wheels(

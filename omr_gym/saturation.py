@@ -48,7 +48,7 @@ class Saturation(Choice):
 
 def clip(q: np.ndarray, q_max: float) -> np.ndarray:
     """VC (Eq. 13): clamp each wheel to [-q_max, q_max]."""
-    return np.clip(q, -q_max, q_max)
+    return np.minimum(np.maximum(q, -q_max), q_max)  # np.clip's result, without its Python wrapper
 
 
 #: Floor of scale's max|q_i| (all wheels at rest): q_max / 1e-300 stays finite for every q_max

@@ -305,7 +305,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         if a.shape not in ((self.num_envs,), (self.num_envs, 1)):
             raise ValueError(f"actions must have shape ({self.num_envs}, 1) or ({self.num_envs},), got {a.shape}")
         a = a.reshape(self.num_envs).astype(float)
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():  # the method, without np.all's Python wrapper
             raise ValueError(f"actions must be finite, got {a[~np.isfinite(a)][:3]!r}")
         if self.config.action_scale is ActionScale.UNIT:
             u_R = speed_from_action(self.config, np.minimum(np.maximum(a, -1.0), 1.0))
