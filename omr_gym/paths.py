@@ -92,7 +92,8 @@ class ConstantOrientation(Orientation):
 
     def __call__(self, s, phi, kappa, xp=NUMPY):
         """(theta_d, d theta_d / ds) = (the constant, 0)."""
-        return 0.0 * s + self.value, 0.0 * s
+        zero = 0.0 * s  # of the type and shape of s (NaN where s is)
+        return zero + self.value, zero
 
     def __repr__(self) -> str:
         return f"ConstantOrientation({self.value!r})"
@@ -362,8 +363,9 @@ class _FourierMap:
             u = np.asarray(s, dtype=float) / self._h
             i = np.minimum(u.astype(np.int64), self._size - 1)
             tau = u - i
-            v0, v1 = values[i], values[i + 1]
-            m0, m1 = slopes[i], slopes[i + 1]
+            j = i + 1
+            v0, v1 = values[i], values[j]
+            m0, m1 = slopes[i], slopes[j]
         tau2 = tau * tau
         tau3 = tau2 * tau
         return (
