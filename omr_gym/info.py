@@ -4,8 +4,11 @@ The single env returns these keys as Python scalars and arrays of the stated sha
 batched env stacks them with a leading axis of N sub-envs (see
 :mod:`omr_gym.vector_env`).  ``when`` says which calls return a key: ``"state"`` keys come
 with every observation (from ``reset`` and ``step``), ``"reset"`` keys with ``reset`` only,
-``"step"`` keys with ``step`` only.  The builders :func:`state_info` and :func:`step_info`
-are what both envs call, so the keys cannot drift apart.
+``"step"`` keys with ``step`` only.  The builders are here, beside the schema: the batched
+env's on arrays (:func:`state_info`, :func:`step_info`, :func:`truth_info`) and the single
+env's on floats (:func:`float_info`, :func:`float_truth`: each dict in one display, every
+array a view of one new array); tests/test_info.py checks both envs' keys and shapes against
+:data:`INFO_KEYS`, so they cannot drift apart.
 
 Under a perturbation (docs/robustness.md) every key but ``"truth"`` holds what a
 controller on the robot can know: the measured pose and errors, what it commanded, and
@@ -80,7 +83,6 @@ TRUTH_FIELDS: tuple[tuple[str, tuple[int, ...], str, str], ...] = (
     ("body_velocity", (3,), "m/s, m/s, rad/s", "the true body velocity over the step"),
     ("saturated", (), "", "a commanded |q_i| exceeded the TRUE limit (relative tolerance 1e-9)"),
 )
-_FLOAT64 = np.dtype(float)
 
 #: The field names of ``info["truth"]``, in order.
 TRUTH_NAMES: tuple[str, ...] = tuple(name for name, _, _, _ in TRUTH_FIELDS)
