@@ -4,8 +4,11 @@ The single env returns these keys as Python scalars and arrays of the stated sha
 batched env stacks them with a leading axis of N sub-envs (see
 :mod:`omr_gym.vector_env`).  ``when`` says which calls return a key: ``"state"`` keys come
 with every observation (from ``reset`` and ``step``), ``"reset"`` keys with ``reset`` only,
-``"step"`` keys with ``step`` only.  The builders :func:`state_info` and :func:`step_info`
-are what both envs call, so the keys cannot drift apart.
+``"step"`` keys with ``step`` only.  The builders are here, beside the schema: the batched
+env's on arrays (:func:`state_info`, :func:`step_info`, :func:`truth_info`) and the single
+env's on floats (:func:`float_info`, :func:`float_truth`: each dict in one display, every
+array a view of one new array); tests/test_info.py checks both envs' keys and shapes against
+:data:`INFO_KEYS`, so they cannot drift apart.
 
 Under a perturbation (docs/robustness.md) every key but ``"truth"`` holds what a
 controller on the robot can know: the measured pose and errors, what it commanded, and
@@ -19,6 +22,7 @@ fields :data:`TRUTH_FIELDS` in both envs: values of the stated shapes in the sin
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -37,6 +41,8 @@ __all__ = [
     "TRUTH_NAMES",
     "EpisodeEnd",
     "InfoKey",
+    "float_info",
+    "float_truth",
     "state_info",
     "step_info",
     "truth_info",
@@ -77,10 +83,11 @@ TRUTH_FIELDS: tuple[tuple[str, tuple[int, ...], str, str], ...] = (
     ("body_velocity", (3,), "m/s, m/s, rad/s", "the true body velocity over the step"),
     ("saturated", (), "", "a commanded |q_i| exceeded the TRUE limit (relative tolerance 1e-9)"),
 )
-_FLOAT64 = np.dtype(float)
 
 #: The field names of ``info["truth"]``, in order.
 TRUTH_NAMES: tuple[str, ...] = tuple(name for name, _, _, _ in TRUTH_FIELDS)
+#: Their masks' names in the batched env (Gymnasium's ``"_" + field``).
+_TRUTH_MASKS = tuple("_" + name for name in TRUTH_NAMES)
 
 INFO_KEYS: tuple[InfoKey, ...] = (
     InfoKey("s", "m", (), "state", "arc length of the virtual vehicle (unwrapped on closed paths)"),
@@ -125,10 +132,11 @@ STEP_KEYS = tuple(k.name for k in INFO_KEYS if k.when == "step")
 def state_info(
     x: Value, y: Value, theta: Value, s: Value, ev: LawEvaluation, u_feasible: Value, xp: Namespace = NUMPY
 ) -> dict[str, Any]:
-    """The ``"state"`` keys at pose (x, y, theta) and arc length s (pass copies of arrays)."""
-    if xp.name == "math":  # floats: both vectors are views of one new array (one allocation, not two)
-        values = np.array((x, y, theta, ev.x_e, ev.y_e, ev.theta_e), _FLOAT64)
-        return {"s": s, "pose": values[:3], "tracking_errors": values[3:], "max_feasible_speed": u_feasible}
+    """The ``"state"`` keys at pose (x, y, theta) and arc length s, on arrays (the batched env).
+
+    The single env builds the same keys on floats with :func:`float_info`.  ``x``, ``y``,
+    ``theta`` and the errors are stacked into new arrays; pass a copy of ``s`` and ``u_feasible``.
+    """
     return {
         "s": s,
         "pose": xp.stack((x, y, theta)),
@@ -143,38 +151,126 @@ def step_info(
     step: Advance,
     cost: StageCost,
     xp: Namespace = NUMPY,
-    into: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The ``"step"`` keys of a step, except the episode-end keys.
+    """The ``"step"`` keys of a step on arrays (the batched env), except the episode-end keys.
 
     The step has forward velocity u_R from the state where ``ev`` was evaluated, moves as
     ``step`` (on a perturbed robot: with the wheel speeds and body velocity the controller
     believes, its nominal model's) and costs ``cost``; ``off_path`` and ``path_end``
-    (:class:`EpisodeEnd`) are known only at the next state.  ``into``: a dict to add the keys
-    to, in order, and return (the single env's info: no second dict to copy from); None for a
-    new dict.
+    (:class:`EpisodeEnd`) are known only at the next state.  The single env builds the same
+    keys on floats with :func:`float_info`.
     """
     _, _, _, _, commanded, applied, _, _, body = step  # unpacked: cheaper than named look-ups per step
     u, v, _ = body
-    keys: dict[str, Any] = {} if into is None else into
-    if xp.name == "math":  # floats: the three vectors are views of one new array
-        values = np.array((*commanded, *applied, *body), _FLOAT64)
-        keys["wheel_speeds_commanded"] = values[:3]
-        keys["wheel_speeds_applied"] = values[3:6]
-        keys["body_velocity"] = values[6:]
-    else:
-        keys["wheel_speeds_commanded"] = xp.stack(commanded)
-        keys["wheel_speeds_applied"] = xp.stack(applied)
-        keys["body_velocity"] = xp.stack(body)
-    keys["saturated"] = cost.saturated
-    keys["speed"] = xp.hypot(u, v)
-    keys["virtual_vehicle_speed"] = ev.law.k_s * u_R
-    keys["action"] = u_R
-    keys["cost_tracking"] = cost.tracking
-    keys["cost_speed"] = cost.speed
-    keys["cost_wheel"] = cost.wheel
-    keys["cost"] = cost.constraint
-    return keys
+    return {
+        "wheel_speeds_commanded": xp.stack(commanded),
+        "wheel_speeds_applied": xp.stack(applied),
+        "body_velocity": xp.stack(body),
+        "saturated": cost.saturated,
+        "speed": xp.hypot(u, v),
+        "virtual_vehicle_speed": ev.law.k_s * u_R,
+        "action": u_R,
+        "cost_tracking": cost.tracking,
+        "cost_speed": cost.speed,
+        "cost_wheel": cost.wheel,
+        "cost": cost.constraint,
+    }
+
+
+def float_info(
+    s: float,
+    pose: np.ndarray,
+    errors: np.ndarray,
+    u_feasible: float,
+    truth: dict[str, Any],
+    commanded: np.ndarray | None = None,
+    applied: np.ndarray | None = None,
+    body: np.ndarray | None = None,
+    u: float = 0.0,
+    v: float = 0.0,
+    u_R: float = 0.0,
+    k_s: float = 0.0,
+    action: float = 0.0,
+    cost: StageCost | None = None,
+    off_path: bool = False,
+    path_end: bool = False,
+) -> dict[str, Any]:
+    """The single env's info: the keys of :func:`state_info` and :func:`step_info` on floats, in one dict.
+
+    Args:
+        s: the arc length in m.
+        pose: the measured pose (3,), a new array (or a view of one made for this info).
+        errors: the measured path-frame errors (3,), likewise.
+        u_feasible: the largest feasible u_R in m/s at the state.
+        truth: ``info["truth"]`` (:func:`float_truth`).
+        commanded: None at reset (the state keys only); on a step the wheel speeds commanded, (3,).
+        applied: the wheel speeds applied as the controller believes them, (3,).
+        body: the body velocity as the controller believes it, (3,).
+        u: its u in m/s, as a float.
+        v: its v in m/s, as a float.
+        u_R: u_R acting over the step in m/s.
+        k_s: the law's k_s at the sampling instant.
+        action: the u_R chosen in m/s (under a delay it acts later).
+        cost: the step's :class:`StageCost`.
+        off_path: :class:`EpisodeEnd`'s flags.
+        path_end: likewise.
+
+    Returns:
+        A new dict, its keys in :data:`INFO_KEYS`' order (``"path"`` is the caller's).
+    """
+    if commanded is None or cost is None:
+        return {"s": s, "pose": pose, "tracking_errors": errors, "max_feasible_speed": u_feasible, TRUTH_KEY: truth}
+    return {
+        "s": s,
+        "pose": pose,
+        "tracking_errors": errors,
+        "max_feasible_speed": u_feasible,
+        TRUTH_KEY: truth,
+        "wheel_speeds_commanded": commanded,
+        "wheel_speeds_applied": applied,
+        "body_velocity": body,
+        "saturated": cost.saturated,
+        "speed": math.hypot(u, v),
+        "virtual_vehicle_speed": k_s * u_R,
+        "action": action,
+        "cost_tracking": cost.tracking,
+        "cost_speed": cost.speed,
+        "cost_wheel": cost.wheel,
+        "cost": cost.constraint,
+        "off_path": off_path,
+        "path_end": path_end,
+    }
+
+
+def float_truth(
+    pose: np.ndarray,
+    errors: np.ndarray,
+    q_max: float,
+    wheel_distance: float,
+    traction: np.ndarray,
+    applied: np.ndarray,
+    motor: np.ndarray,
+    effective: np.ndarray,
+    body: np.ndarray,
+    saturated: bool,
+) -> dict[str, Any]:
+    """The single env's ``info["truth"]``: a new dict of the :data:`TRUTH_FIELDS` in their order.
+
+    The arrays are the caller's (new ones, or views of one made for this step; on the paper's
+    robot the measured keys' own arrays, shared, not copied).
+    """
+    return {
+        "pose": pose,
+        "tracking_errors": errors,
+        "q_max": q_max,
+        "wheel_distance": wheel_distance,
+        "traction": traction,
+        "wheel_speeds_applied": applied,
+        "wheel_speeds_motor": motor,
+        "wheel_speeds_effective": effective,
+        "body_velocity": body,
+        "saturated": saturated,
+    }
 
 
 def truth_info(masks: np.ndarray | None = None, **values: Any) -> dict[str, Any]:
@@ -188,5 +284,5 @@ def truth_info(masks: np.ndarray | None = None, **values: Any) -> dict[str, Any]
     """
     if masks is None:
         return values
-    values.update({"_" + name: masks for name in TRUTH_NAMES})
+    values.update(dict.fromkeys(_TRUTH_MASKS, masks))
     return values
