@@ -1,15 +1,18 @@
-"""Regenerate the baselines table: PPO, SAC and TD3 from scratch with the shipped rl-zoo3 recipes.
+"""Regenerate the baselines table: PPO and SAC from scratch with the shipped rl-zoo3 recipes.
 
-    python benchmarks/baselines.py                       # 3 seeds of each, the recipes' budgets
-    python benchmarks/baselines.py --algos td3 --seeds 1 --steps td3=20000
+    python benchmarks/baselines.py                       # 5 seeds of each, the recipes' budgets
+    python benchmarks/baselines.py --algos sac --seeds 1 --steps sac=20000
     python benchmarks/baselines.py --no-train            # tabulate what results.json holds
+    python benchmarks/baselines.py --no-train --results A/results.json B/results.json  # two streams' runs
 
 Writes ``<out>/results.json`` (kept between calls: runs already there are not repeated),
 ``docs/figures/baselines_learning_curves.png`` and the tables' Markdown on stdout (paste them
 into docs/baselines.md, which says how they were made): the controllers ranked within the
 wheel limit (a model that saturated a wheel scored by its guarded evaluation) and raw, then
 the summary and the per-seed table.  MPC15's episode costs are cached in
-``<out>/mpc15.json``.  One training at a time, each under ``nice``; see harness/baselines.py.
+``<out>/mpc15.json``.  One training at a time; see harness/baselines.py.  Two streams side by
+side (``--out A`` and ``--out B``, each with its own ``results.json``) are tabulated together
+with ``--no-train --results A/results.json B/results.json`` (:func:`harness.baselines.merge_results`).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         cached_mpc_reference,
         checkpoints,
         evaluate_controller,
+        merge_results,
         plot_learning_curves,
         ranking_table,
         seed_table,
@@ -64,17 +68,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--algos",
         nargs="+",
-        default=["ppo", "sac", "td3"],
+        default=["ppo", "sac"],
         choices=recipes(),
         metavar="RECIPE",
         help=f"recipes to run, by name (omr_gym/hyperparams/<name>.yml): {', '.join(recipes())}",
     )
-    parser.add_argument("--seeds", type=int, default=3, help="seed indices 0..n-1 (rl-zoo3 seeds 1000, 2000, ...)")
+    parser.add_argument("--seeds", type=int, default=5, help="seed indices 0..n-1 (rl-zoo3 seeds 1000, 2000, ...)")
     parser.add_argument("--steps", nargs="*", default=[], help="algo=steps overrides of the recipes' n_timesteps")
     parser.add_argument("--points", type=int, default=6, help="checkpoints on the learning curve")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "baselines")
     parser.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "baselines_learning_curves.png")
     parser.add_argument("--no-train", action="store_true", help="only tabulate the runs already in results.json")
+    parser.add_argument(
+        "--results",
+        nargs="+",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="with --no-train: tabulate the runs of these results files (merged) instead of <out>/results.json",
+    )
     parser.add_argument(
         "--evaluations",
         type=int,
@@ -83,12 +95,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="episodes per validation")
     args = parser.parse_args(argv)
+    if args.results is not None and not args.no_train:
+        parser.error("--results reads results files for the table only: it needs --no-train")
+    if args.seeds < 1:
+        parser.error(f"--seeds must be a positive integer, got {args.seeds}")
+    try:
+        merged = merge_results(args.results) if args.results is not None else None
+    except ValueError as error:
+        parser.error(str(error))
 
     budgets = {algo: int(float(recipe_hyperparams(algo)["n_timesteps"])) for algo in args.algos}
     budgets.update({k: int(v) for k, v in (item.split("=") for item in args.steps)})
     reference = cached_mpc_reference(args.out / "mpc15.json")
     store = args.out / "results.json"
-    rows = json.loads(store.read_text()) if store.is_file() else []
+    rows = merged if merged is not None else json.loads(store.read_text()) if store.is_file() else []
     for algo in args.algos:
         digest = _digest(algo, args)  # a changed recipe or validation trains again
         for index in range(args.seeds):

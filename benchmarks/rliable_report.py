@@ -2,8 +2,10 @@
 
     python benchmarks/rliable_report.py                                # runs/baselines/results.json
     python benchmarks/rliable_report.py --results R.json --mpc M.json --figure profiles.png --algos ppo,sac
+    python benchmarks/rliable_report.py --results A/results.json B/results.json   # two streams' runs
 
-Reads a results file of ``benchmarks/baselines.py`` (a list of runs: ``algo``, ``seed``,
+Reads one or more results files of ``benchmarks/baselines.py`` (merged as
+:func:`harness.baselines.merge_results` merges them) (a list of runs: ``algo``, ``seed``,
 ``steps``, ``recipe``, and the evaluations: the raw network's, ``raw`` for a run rated behind
 the guard and ``final`` otherwise, and ``guarded``, behind the wheel-limit guard) and MPC15's
 costs on the same starts (``mpc15.json`` beside it).  Each
@@ -13,7 +15,9 @@ Prints a Markdown table, one line per algorithm and evaluation: the IQM, median 
 normalised costs over all seeds and episodes, each with its stratified-bootstrap 95 % CI
 (``harness.statistics``), then the number of seeds and episodes; writes the performance
 profiles (the fraction of episodes at most tau x MPC15's cost) to ``--figure``.
-Constant u_ref (one deterministic run, from the MPC15 file) is the reference row.
+Constant u_ref (one deterministic run, from the MPC15 file) is the reference row, once per
+evaluation: ``raw`` as it acts, ``guarded`` behind the guard (``constant_guarded``, when the file
+has it).
 
 Exit status: 0 done; 2 a missing or malformed file, or a bad option, before any work.
 """
@@ -32,6 +36,8 @@ sys.path.insert(0, str(ROOT))
 
 #: The evaluations of a run that can be reported: the raw network, behind the wheel-limit guard.
 RECORDS = ("raw", "guarded")
+#: Constant u_ref's evaluation in MPC15's file for each of :data:`RECORDS`.
+CONSTANT = {"raw": "constant", "guarded": "constant_guarded"}
 
 
 def evaluation(row: Mapping[str, Any], record: str) -> Mapping[str, Any] | None:
@@ -89,8 +95,10 @@ def report(
     from harness.statistics import AGGREGATES, interval_estimates, plot_profiles, profiles, score_matrix
 
     evaluations = groups(rows, records)
-    if "constant" in reference:
-        evaluations["constant u_ref"] = [reference["constant"]]
+    for record in records:
+        key = CONSTANT[record]
+        if key in reference:
+            evaluations[f"constant u_ref, {record}"] = [reference[key]]
     scores = {name: score_matrix(results, reference) for name, results in evaluations.items()}
     points, intervals = interval_estimates(scores, reps=reps)
     names = list(AGGREGATES)
@@ -126,8 +134,17 @@ def report(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--results", type=Path, default=ROOT / "runs" / "baselines" / "results.json")
-    parser.add_argument("--mpc", type=Path, default=None, help="MPC15's costs (default: mpc15.json beside --results)")
+    parser.add_argument(
+        "--results",
+        type=Path,
+        nargs="+",
+        default=[ROOT / "runs" / "baselines" / "results.json"],
+        metavar="FILE",
+        help="results files of benchmarks/baselines.py, merged (a run in a later file replaces the same run)",
+    )
+    parser.add_argument(
+        "--mpc", type=Path, default=None, help="MPC15's costs (default: mpc15.json beside the first --results)"
+    )
     parser.add_argument(
         "--records",
         default=",".join(RECORDS),
@@ -136,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--algos", default="", help="only these algorithms (the runs' algo), comma-separated")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
     parser.add_argument(
-        "--figure", type=Path, default=None, help="the performance profiles' PNG (default: beside --results)"
+        "--figure", type=Path, default=None, help="the performance profiles' PNG (default: beside the first --results)"
     )
     args = parser.parse_args(argv)
     records = [r.strip() for r in args.records.split(",") if r.strip()]
@@ -145,24 +162,29 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--records {args.records!r}; valid choices: {', '.join(RECORDS)}")
     if args.reps < 1:
         parser.error(f"--reps must be a positive integer, got {args.reps}")
-    mpc = args.mpc if args.mpc is not None else args.results.with_name("mpc15.json")
-    loaded = []
-    for what, path in (("--results", args.results), ("--mpc", mpc)):
-        try:
-            loaded.append(json.loads(path.read_text()))
-        except (OSError, ValueError) as error:
-            parser.error(f"{what} {path}: {error}")
-    rows, reference = loaded
-    if not isinstance(rows, list) or not isinstance(reference, dict) or "held_out" not in reference:
-        parser.error("--results must hold a list of runs and --mpc MPC15's held-out costs (benchmarks/baselines.py)")
+    from harness.baselines import merge_results
+
+    first = args.results[0]
+    mpc = args.mpc if args.mpc is not None else first.with_name("mpc15.json")
+    try:
+        rows = merge_results(args.results)
+    except ValueError as error:
+        parser.error(f"--results: {error}")
+    try:
+        reference = json.loads(mpc.read_text())
+    except (OSError, ValueError) as error:
+        parser.error(f"--mpc {mpc}: {error}")
+    if not isinstance(reference, dict) or "held_out" not in reference:
+        parser.error("--mpc must hold MPC15's held-out costs (benchmarks/baselines.py's mpc15.json)")
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     if algos:
         present = sorted({str(row.get("algo")) for row in rows if isinstance(row, dict)})
         unknown = [a for a in algos if a not in present]
         if unknown:
-            parser.error(f"--algos {','.join(unknown)}: not in {args.results}; valid choices: {', '.join(present)}")
+            files = " ".join(map(str, args.results))
+            parser.error(f"--algos {','.join(unknown)}: not in {files}; valid choices: {', '.join(present)}")
         rows = [row for row in rows if row.get("algo") in algos]
-    figure = args.figure if args.figure is not None else args.results.with_name("rliable_profiles.png")
+    figure = args.figure if args.figure is not None else first.with_name("rliable_profiles.png")
     try:
         text = report(rows, reference, records, args.reps, figure)
     except ValueError as error:

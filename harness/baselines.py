@@ -1,4 +1,4 @@
-"""The baselines table: PPO, SAC and TD3 trained from scratch by rl-zoo3 against MPC15.
+"""The baselines table: the shipped PPO and SAC recipes trained from scratch by rl-zoo3 against MPC15.
 
 ``python benchmarks/baselines.py`` regenerates ``docs/baselines.md`` and
 ``docs/figures/baselines_*.png`` from this module.  Each run is the documented rl-zoo3 command
@@ -63,6 +63,7 @@ __all__ = [
     "episodes",
     "evaluate_controller",
     "limit_excess",
+    "merge_results",
     "plot_learning_curves",
     "ranking_table",
     "ratios",
@@ -241,8 +242,8 @@ def train(
     keeps the best mean return as ``best_model.zip`` (:func:`selected_model`).
 
     Args:
-        algo: The recipe's name (:func:`omr_gym.hyperparams.recipe`: ``"ppo"``, ``"sac"``,
-            ``"td3"`` or ``<algorithm>_<variant>``); rl-zoo3's ``--algo`` is its algorithm.
+        algo: The recipe's name (:func:`omr_gym.hyperparams.recipe`: ``"ppo"``, ``"sac"`` or
+            ``<algorithm>_<variant>``); rl-zoo3's ``--algo`` is its algorithm.
         seed: rl-zoo3's ``--seed`` (:func:`train_seed`).
         steps: The budget in env steps (``-n``).
         log_folder: rl-zoo3's ``-f``.
@@ -347,6 +348,38 @@ def ratios(result: Mapping[str, Any], reference: Mapping[str, Any]) -> dict[str,
             ours, theirs = ours + float(mine.sum()), theirs + float(ref.sum())
         out["held_out"] = ours / theirs
     return out
+
+
+def merge_results(files: Sequence[str | os.PathLike[str]]) -> list[dict[str, Any]]:
+    """The runs of several ``results.json`` files (``benchmarks/baselines.py``) as one list.
+
+    Two streams of trainings side by side write two files (each its own ``--out``); this
+    reads them for one table.  A run is identified by its ``algo``, ``seed``, ``steps`` and
+    ``recipe`` digest: one that appears again (in the same or a later file) replaces the
+    earlier, in the earlier's place, as a second ``benchmarks/baselines.py`` call would keep
+    only one.
+
+    Args:
+        files: The results files, in order.
+
+    Returns:
+        The runs, each a dict as the file holds it.
+
+    Raises:
+        ValueError: A file that is missing, not JSON, or not a list of runs with ``algo``
+            and ``seed`` (the message names the file).
+    """
+    merged: dict[tuple[Any, ...], dict[str, Any]] = {}
+    for file in files:
+        try:
+            rows = json.loads(Path(file).read_text())
+        except (OSError, ValueError) as error:
+            raise ValueError(f"results file {str(file)!r}: {error}") from None
+        if not isinstance(rows, list) or not all(isinstance(r, dict) and "algo" in r and "seed" in r for r in rows):
+            raise ValueError(f"results file {str(file)!r} is not a list of runs with 'algo' and 'seed'")
+        for row in rows:
+            merged[(row["algo"], row["seed"], row.get("steps"), row.get("recipe"))] = row
+    return list(merged.values())
 
 
 def saturated_fraction(result: Mapping[str, Any]) -> float:

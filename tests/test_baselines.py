@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+import argparse
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from harness.baselines import (
     ended_early,
     episodes,
+    merge_results,
     ranking_table,
     ratios,
     seed_table,
@@ -144,3 +152,76 @@ def test_the_evaluation_gives_an_agent_the_observation_it_asks_for():
     result = evaluate_controller(agent, paths=("circle",), seeds=(0,))
     assert agent.sizes == {3}  # (x_e, y_e, theta_e), not the extended observation's 10 values
     assert result["paper"]["cost"] > 0 and len(result["held_out"]["circle"]["cost"]) == 1
+
+
+# ------------------------------------------------------------- two streams' results files, one table
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_merge_results_concatenates_the_files_and_keeps_the_later_of_a_repeated_run(tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    first = {"algo": "ppo", "seed": 1000, "steps": 100, "recipe": "x", "tag": "first"}
+    a.write_text(json.dumps([first, {"algo": "ppo", "seed": 2000, "steps": 100, "recipe": "x"}]))
+    again = {**first, "tag": "again"}
+    b.write_text(json.dumps([{"algo": "sac", "seed": 1000, "steps": 50, "recipe": "y"}, again]))
+    rows = merge_results([a, b])
+    assert [(r["algo"], r["seed"]) for r in rows] == [("ppo", 1000), ("ppo", 2000), ("sac", 1000)]
+    assert rows[0]["tag"] == "again"  # the later run, in the earlier's place
+    other_recipe = {**first, "recipe": "z"}  # another recipe's run of the same seed is another run
+    b.write_text(json.dumps([other_recipe]))
+    assert len(merge_results([a, b])) == 3
+    with pytest.raises(ValueError, match=r"^results file '.*none.json': "):
+        merge_results([a, tmp_path / "none.json"])
+    b.write_text(json.dumps({"algo": "ppo"}))
+    with pytest.raises(ValueError, match=r"is not a list of runs with 'algo' and 'seed'$"):
+        merge_results([a, b])
+
+
+def _digest(algo: str) -> str:
+    """benchmarks/baselines.py's recipe digest of ``algo`` at its default validation settings."""
+    spec = importlib.util.spec_from_file_location("baselines_script", ROOT / "benchmarks" / "baselines.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module._digest(algo, argparse.Namespace(evaluations=0, eval_episodes=20))
+
+
+def _script(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "baselines.py"), *args],
+        capture_output=True, text=True, timeout=300, cwd=cwd,
+    )  # fmt: skip
+
+
+def test_the_script_tabulates_the_runs_of_several_results_files_without_training(tmp_path):
+    reference = _result(10.0, [2.0, 2.0])
+    reference["constant"] = _result(12.0, [3.0, 3.0])
+    reference["constant_guarded"] = _result(13.0, [3.5, 3.5])
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "mpc15.json").write_text(json.dumps(reference))  # the cache: no MPC is solved
+
+    def run(algo, seed, paper):
+        return {"algo": algo, "seed": seed, "steps": 100, "recipe": _digest(algo), "wall_time_s": 7.0, "load": 2.0,
+                "final": _result(paper, [2.0, 2.0]), "guarded": _result(paper + 1.0, [2.0, 2.0]),
+                "curve": [[50, paper], [100, paper]]}  # fmt: skip
+
+    ppo, sac = tmp_path / "ppo.json", tmp_path / "sac.json"
+    ppo.write_text(json.dumps([run("ppo", 1000, 9.0), run("ppo", 2000, 11.0)]))
+    sac.write_text(json.dumps([run("sac", 1000, 8.0), {**run("sac", 2000, 99.0), "recipe": "another"}]))
+    common = ["--no-train", "--algos", "ppo", "sac", "--seeds", "2", "--steps", "ppo=100", "sac=100",
+              "--out", str(out), "--figure", str(tmp_path / "curves.png")]  # fmt: skip
+    done = _script(*common, "--results", str(ppo), str(sac), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    cells = [line.split(" | ") for line in done.stdout.splitlines() if line.startswith(("| PPO |", "| SAC |"))]
+    seeds = [c[:2] for c in cells if c[1].isdigit()]  # the per-seed table
+    assert seeds == [["| PPO", "1000"], ["| PPO", "2000"], ["| SAC", "1000"]]  # the other recipe's run is left out
+    assert "missing: sac seed 2000 for 100 steps" in done.stdout
+    # The summary: the mean ± std of the paper ratio over the seeds of both files.
+    assert "| PPO | 2 (1000, 2000) | 100 | 7 ± 0 s | 1.000 ± 0.100 |" in done.stdout
+    assert (tmp_path / "curves.png").is_file() and not (out / "results.json").exists()  # nothing written
+    for args, message in (
+        (["--results", str(ppo)], "--results reads results files for the table only: it needs --no-train"),
+        (["--no-train", "--results", str(tmp_path / "none.json")], "results file"),
+    ):
+        refused = _script(*args, "--out", str(out), cwd=tmp_path)
+        assert refused.returncode == 2 and message in refused.stderr, refused.stderr

@@ -130,6 +130,7 @@ def _report_module():
 def _results_file(tmp_path: Path) -> tuple[Path, np.ndarray]:
     reference, results, ratios = _synthetic(runs=3)
     reference["constant"] = results[0]
+    reference["constant_guarded"] = results[1]
     rows = [
         {"algo": "ppo", "seed": 1000 * (i + 1), "steps": 100, "recipe": "abc", "final": r, "guarded": r}
         for i, r in enumerate(results)
@@ -166,7 +167,28 @@ def test_the_report_groups_seeds_prints_the_iqm_and_counts_and_writes_the_figure
     )  # fmt: skip
     assert only.returncode == 0, only.stderr
     names = [line.split(" | ")[0].lstrip("| ") for line in only.stdout.splitlines() if line.startswith("| ")]
-    assert names == ["algorithm, evaluation", "ppo_guarded, guarded", "constant u_ref"]
+    # Constant u_ref behind the guard beside the guarded evaluations (the within-the-limit rows).
+    assert names == ["algorithm, evaluation", "ppo_guarded, guarded", "constant u_ref, guarded"]
+    constant = next(line for line in only.stdout.splitlines() if line.startswith("| constant u_ref, guarded"))
+    assert constant.split(" | ")[1].startswith(f"{_direct_iqm(ratios[1:2]):.3f} [")
+
+
+def test_the_report_merges_several_results_files(tmp_path):
+    results, ratios = _results_file(tmp_path)
+    rows = json.loads(results.read_text())
+    first, second = results.with_name("ppo.json"), tmp_path / "sac.json"  # MPC15's file beside the first
+    first.write_text(json.dumps(rows[:2]))
+    second.write_text(json.dumps([rows[2], {**rows[3], "algo": "sac"}]))
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "rliable_report.py"), "--results", str(first), str(second),
+         "--reps", "10", "--records", "raw", "--figure", str(tmp_path / "p.png")],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    lines = {line.split(" | ")[0].lstrip("| "): line.split(" | ") for line in out.stdout.splitlines()}
+    assert lines["ppo, raw"][1].startswith(f"{_direct_iqm(ratios):.3f} [") and lines["ppo, raw"][-3] == "3"
+    assert lines["sac, raw"][1].startswith(f"{_direct_iqm(ratios[2:3]):.3f} [")  # its raw network
+    assert "Seeds: ppo 3, sac 1, constant u_ref 1." in out.stdout
 
 
 def test_the_report_refuses_bad_input_with_exit_2(tmp_path):
@@ -176,7 +198,8 @@ def test_the_report_refuses_bad_input_with_exit_2(tmp_path):
         (["--results", str(tmp_path / "none.json")], "--results"),
         (["--results", str(results), "--records", "best"], "--records 'best'; valid choices: raw, guarded"),
         (["--results", str(results), "--reps", "0"], "--reps must be a positive integer"),
-        (["--results", str(results), "--algos", "td3"], "--algos td3: not in"),
+        (["--results", str(results), "--algos", "a2c"], "--algos a2c: not in"),
+        (["--results", str(results), str(tmp_path / "none.json")], "--results: results file"),
     ):
         out = subprocess.run([sys.executable, script, *args], capture_output=True, text=True, timeout=120)
         assert out.returncode == 2 and message in out.stderr, (args, out.stderr)
