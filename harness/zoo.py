@@ -1,10 +1,11 @@
 """rl-zoo3 on ``OMRPathFollow-v0``: entry points, the recipes as rl-zoo3 reads them, loading its runs.
 
-The shipped recipes are ``omr_gym/hyperparams/{ppo,sac,td3}.yml`` (:func:`omr_gym.hyperparams.recipe`).
+The shipped recipes are ``omr_gym/hyperparams/*.yml`` (:func:`omr_gym.hyperparams.recipes`: ``ppo``, ``sac``,
+``ppo_guarded``, ``sac_guarded``; :func:`omr_gym.hyperparams.recipe`).
 rl-zoo3's ``train`` and ``enjoy`` take ``--gym-packages omr_gym``, which imports the package
 and so registers the env; its ``record_video`` script has no such flag, so::
 
-    python -m harness.zoo record-video --algo td3 --env OMRPathFollow-v0 -f logs -n 1200
+    python -m harness.zoo record-video --algo sac --env OMRPathFollow-v0 -f logs -n 1200
 
 imports ``omr_gym`` and then runs rl-zoo3's ``record_video`` with the remaining arguments
 and the run's saved ``env_kwargs`` (rl-zoo3's record_video reads only ``--env-kwargs`` from
@@ -79,8 +80,8 @@ def recipe_hyperparams(algo: str) -> dict[str, Any]:
     """The shipped recipe of ``algo`` for ``OMRPathFollow-v0``, as the YAML file holds it.
 
     Args:
-        algo: The recipe's name, any of :func:`omr_gym.hyperparams.recipes`: ``"ppo"``, ``"sac"``,
-            ``"td3"`` or ``<algorithm>_<variant>`` (``"ppo_guarded"``).
+        algo: The recipe's name, any of :func:`omr_gym.hyperparams.recipes`: ``"ppo"``, ``"sac"``
+            or ``<algorithm>_<variant>`` (``"ppo_guarded"``).
 
     Returns:
         The hyperparameters (strings such as ``policy_kwargs`` not yet evaluated;

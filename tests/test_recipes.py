@@ -81,7 +81,16 @@ def test_importing_the_recipes_loads_neither_yaml_torch_nor_sb3():
 
 
 def test_every_shipped_algorithm_has_a_recipe():
-    assert {"ppo", "sac", "td3"} <= set(recipes())
+    assert {"ppo", "sac"} <= set(recipes())
+
+
+def test_td3_is_no_shipped_recipe_and_asking_for_it_names_the_shipped_ones():
+    # TD3 parked on held-out starts in every seed (docs/baselines.md): its recipe left the set.
+    assert not any(name.startswith("td3") for name in recipes())
+    shipped = ", ".join(recipes())
+    for call in (sb3, recipe, algorithm):
+        with pytest.raises(ValueError, match=f"^no shipped recipe for 'td3'; shipped: {shipped}$"):
+            call("td3")
 
 
 @pytest.mark.parametrize("name", recipes())
@@ -223,7 +232,7 @@ def test_a_wrapper_with_keyword_arguments_is_read_as_rl_zoo3_reads_it(tmp_path):
 
 
 def test_algorithm_is_the_recipe_names_first_word():
-    assert [algorithm(name) for name in ("ppo", "sac", "td3")] == ["ppo", "sac", "td3"]
+    assert [algorithm(name) for name in ("ppo", "sac", "ppo_guarded")] == ["ppo", "sac", "ppo"]
     assert all(algorithm(name) == sb3(name).algo for name in recipes())
     with pytest.raises(ValueError, match="no shipped recipe for 'a2c_x'"):
         algorithm("a2c_x")

@@ -23,7 +23,7 @@ pytest.importorskip("rl_zoo3", reason="the zoo extra is not installed (pip insta
 yaml = pytest.importorskip("yaml", reason="PyYAML is not installed (pip install -e .[zoo])")
 
 ROOT = Path(__file__).resolve().parents[1]
-ALGOS = ("ppo", "sac", "td3")
+ALGOS = ("ppo", "sac")  # the algorithms of the shipped recipes (TD3 has none: docs/baselines.md)
 
 
 def _zoo(*args: str, timeout: float, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:

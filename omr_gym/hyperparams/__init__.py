@@ -1,7 +1,7 @@
 """rl-zoo3 hyperparameter files for ``OMRPathFollow-v0``, shipped with the package.
 
-One file per recipe, named as rl-zoo3 names them (``ppo.yml``, ``sac.yml``, ``td3.yml``, and
-any other ``<algo>[_<variant>].yml`` beside them, :func:`recipes`): :func:`recipe` gives a
+One file per recipe, named as rl-zoo3 names them (``ppo.yml``, ``sac.yml``, and
+``<algo>_<variant>.yml`` beside them, such as ``ppo_guarded.yml``: :func:`recipes`): :func:`recipe` gives a
 file's path for rl-zoo3's ``--conf-file``, :func:`algorithm` the ``--algo`` it trains;
 :func:`sb3` reads the same file into what Stable-Baselines3 takes without rl-zoo3 (the
 model's keyword arguments, the budget, the training env: a :class:`Recipe`).  docs/tuning.md describes the recipes.

@@ -74,7 +74,7 @@ def recipes() -> list[str]:
 
 
 def recipe(algo: str) -> Path:
-    """The path of the shipped rl-zoo3 hyperparameter file ``algo`` (``"ppo"``, ``"sac"``, ``"td3"``, ...).
+    """The path of the shipped rl-zoo3 hyperparameter file ``algo`` (``"ppo"``, ``"sac"``, ``"ppo_guarded"``, ...).
 
     Args:
         algo: A recipe name, one of :func:`recipes` (case-insensitive).
@@ -244,7 +244,7 @@ def sb3(name: str | os.PathLike[str], algo: str | None = None) -> Recipe:
 
     Args:
         name: A shipped recipe's name, one of :func:`recipes` (``"ppo"``, ``"sac"``,
-            ``"td3"``, ...), or the path of an rl-zoo3 YAML file with an ``OMRPathFollow-v0``
+            ``"ppo_guarded"``, ...), or the path of an rl-zoo3 YAML file with an ``OMRPathFollow-v0``
             entry.
         algo: rl-zoo3's ``--algo`` (a key of :data:`ALGORITHMS`); default the name's first
             word (``"ppo_limit"`` -> ``"ppo"``).
