@@ -222,6 +222,7 @@ def test_the_script_tabulates_the_runs_of_several_results_files_without_training
     for args, message in (
         (["--results", str(ppo)], "--results reads results files for the table only: it needs --no-train"),
         (["--no-train", "--results", str(tmp_path / "none.json")], "results file"),
+        (["--no-train", "--seeds", "0"], "--seeds must be a positive integer, got 0"),
     ):
         refused = _script(*args, "--out", str(out), cwd=tmp_path)
         assert refused.returncode == 2 and message in refused.stderr, refused.stderr
