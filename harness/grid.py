@@ -58,6 +58,7 @@ __all__ = [
     "PROGRESS_SECONDS",
     "EpisodeResult",
     "EvaluationRun",
+    "GuardWatch",
     "Progress",
     "RolloutError",
     "Task",
@@ -163,7 +164,7 @@ def start_options(env: Any, config: EvalConfig, seed: int | None) -> tuple[int |
 
 
 class _Reply:
-    """A controller that answers with the last u_R it was given (for :class:`_GuardWatch`)."""
+    """A controller that answers with the last u_R it was given (for :class:`GuardWatch`)."""
 
     u_R = 0.0
 
@@ -175,7 +176,7 @@ class _Reply:
         return self.u_R
 
 
-class _GuardWatch:
+class GuardWatch:
     """Passes an agent's u_R through unchanged and counts the steps the wheel-limit guard would lower it.
 
     The count asks :class:`omr_gym.guard.GuardedAgent` itself what it would send, so the rule
@@ -189,10 +190,12 @@ class _GuardWatch:
         self.guard_steps = 0
 
     def reset(self) -> None:
+        """Reset the agent and the count."""
         self.agent.reset()
         self.guard_steps = 0
 
     def act(self, observation: Any, info: dict[str, Any]) -> Any:
+        """The agent's u_R, unchanged; counts it when the wheel-limit guard would lower it."""
         u = self.agent.act(observation, info)
         try:
             self._reply.u_R = float(u)
@@ -203,6 +206,7 @@ class _GuardWatch:
         return u
 
     def stats(self) -> dict[str, Any]:
+        """The agent's own stats and :data:`GUARD_STEPS`."""
         own = dict(self.agent.stats()) if hasattr(self.agent, "stats") else {}
         return {**own, GUARD_STEPS: self.guard_steps}
 
@@ -243,7 +247,7 @@ def run_episode(spec: AgentSpec, config: EvalConfig, seed: int | None = None, ke
         check_env = getattr(agent, "check_env", None)
         if callable(check_env):  # a policy: its spaces against this env's
             check_env(env)
-        watch = _GuardWatch(GuardedAgent(agent) if spec.guarded else agent)
+        watch = GuardWatch(GuardedAgent(agent) if spec.guarded else agent)
         cfg = env.unwrapped.config  # type: ignore[attr-defined]
         reset_seed, options = start_options(env, config, seed)
         episode = rollout(env, watch, seed=reset_seed, options=options, max_steps=config.steps, trace=keep_trace)

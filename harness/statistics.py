@@ -211,6 +211,7 @@ def plot_profiles(
     bands: Mapping[str, np.ndarray],
     taus: Sequence[float],
     path: str | os.PathLike[str],
+    reference: str = "MPC15",
 ) -> Path:
     """Draw the performance profiles (rliable's ``plot_utils.plot_performance_profiles``) to a PNG.
 
@@ -219,6 +220,7 @@ def plot_profiles(
         bands: From :func:`profiles`.
         taus: Their thresholds.
         path: The image file to write (its folder is created).
+        reference: The agent the costs are divided by, for the axis label.
 
     Returns:
         The path written.
@@ -236,7 +238,7 @@ def plot_profiles(
         np.asarray(taus, dtype=float),
         performance_profile_cis=dict(bands),
         ax=ax,
-        xlabel=r"episode cost / MPC15's on the same start ($\tau$)",
+        xlabel=f"episode cost / {reference}'s on the same start " + r"($\tau$)",
         ylabel=r"fraction of episodes with ratio $\leq \tau$",
         labelsize="large",
         ticklabelsize="medium",
