@@ -403,6 +403,9 @@ def main(argv: list[str] | None = None) -> int:
         "--guard", type=_margins, default=[], help="also the policy behind the plant guard: margins, e.g. 0,0.02"
     )
     parser.add_argument("--no-policy", action="store_true", help="only the references (to fill --cache)")
+    parser.add_argument(
+        "--no-references", action="store_true", help="only the policy's episodes into --cache, no report"
+    )
     parser.add_argument("--cache", type=Path, default=None, help="JSON file keeping every episode between runs")
     parser.add_argument("--json", type=Path, default=None, help="write the report's numbers to this JSON file")
     parser.add_argument("--rliable", action="store_true", help="also rliable's IQM / median / mean with 95 % CIs")
@@ -419,6 +422,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--model: no file {missing[0]!r}")
     if args.figure is not None and not args.rliable:
         parser.error("--figure needs --rliable")
+    if args.no_references and (args.no_policy or args.cache is None):
+        parser.error("--no-references needs --cache and a policy (not --no-policy)")
     paths = [p.strip() for p in args.paths.split(",") if p.strip()]
     if not paths:
         parser.error("--paths: no path given")
@@ -448,6 +453,8 @@ def main(argv: list[str] | None = None) -> int:
         path = "eight" if label == "paper" else label
         for seed in seeds:
             for who in agents:
+                if args.no_references and who in REFERENCES:
+                    continue
                 digests = [""] if who in REFERENCES else [d for _, d in models]
                 for digest in digests:
                     if key(who, digest, label, seed) in episodes:
@@ -462,6 +469,9 @@ def main(argv: list[str] | None = None) -> int:
                 episodes[keys[i - 1]] = result
                 if args.cache is not None and (i % 20 == 0 or i == len(jobs)):  # kept if the run is stopped
                     args.cache.write_text(json.dumps(episodes, indent=0))
+    if args.no_references:
+        print(f"{len(jobs)} episodes of {args.name} run into {args.cache}")
+        return 0
     print(
         f"{args.name}: {', '.join(f'{lbl} ({f})' for (lbl, _), f in zip(models, model_paths, strict=False))}; "
         f"perturbation {args.perturbation} x {args.scale:g}; {len(jobs)} episodes run, the rest from the cache; "

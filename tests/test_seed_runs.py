@@ -197,6 +197,7 @@ def test_the_shipped_guard_keeps_the_nominal_limit_the_raw_network_does_not():
         (["--model", "no/such.zip"], "--model: no file"),
         (["--figure", "x.png"], "--figure needs --rliable"),
         (["--guard", "1.5"], "--guard margins must lie in"),
+        (["--no-references", "--no-policy"], "--no-references needs --cache and a policy"),
     ],
 )
 def test_bad_options_exit_2_before_any_episode(argv, message, tmp_path):
