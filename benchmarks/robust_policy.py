@@ -49,6 +49,7 @@ paper's start, the plant drawn from seed 0); it is reported per path, never pool
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import multiprocessing as mp
@@ -126,9 +127,7 @@ def _episode(job: tuple[str, str, str, str, float, int, bool]) -> dict[str, Any]
         if guarded:
             agent = GuardedAgent(agent)
     else:
-        from agents.policy import PolicyAgent
-
-        agent = PolicyAgent.load(model, guard=who != "raw")
+        agent = _policy(model, who != "raw")
         env = agent.make_env(path=path, max_episode_steps=STEPS, **env_options)
         agent.check_env(env)
         if who.startswith("plant:"):
@@ -147,6 +146,14 @@ def _episode(job: tuple[str, str, str, str, float, int, bool]) -> dict[str, Any]
         "steps": int(m.steps),
         "end_reason": episode.end_reason,
     }
+
+
+@functools.lru_cache(maxsize=8)
+def _policy(model: str, guard: bool) -> Any:
+    """The zip's :class:`agents.policy.PolicyAgent`, loaded once per worker (``rollout`` resets it per episode)."""
+    from agents.policy import PolicyAgent
+
+    return PolicyAgent.load(model, guard=guard)
 
 
 def _margins(text: str) -> list[float]:
