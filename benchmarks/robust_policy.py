@@ -369,7 +369,8 @@ def rliable_section(
             md.append(f"| {agent} | " + " | ".join(cells) + f" | {row['runs']} | {row['episodes']} |")
         md.append("")
     md.append(
-        f"Runs: {len(models)} training seeds ({', '.join(label for label, _ in models)}) of {name}; one run of each "
+        f"Runs: {len(models)} training seed{'s' if len(models) != 1 else ''} "
+        f"({', '.join(label for label, _ in models)}) of {name}; one run of each "
         f"deterministic agent. Episodes per run: {len(seeds) * len(paths)} (reset seeds {seeds[0]}..{seeds[-1]} on "
         f"{', '.join(paths)}; {STEPS} steps). Stratified bootstrap (rliable): the runs resampled within each start, "
         f"{reps} replications, percentile 95 % CIs; a single run has a zero-width interval."
