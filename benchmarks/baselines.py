@@ -4,6 +4,7 @@
     python benchmarks/baselines.py --algos sac --seeds 1 --steps sac=20000
     python benchmarks/baselines.py --no-train            # tabulate what results.json holds
     python benchmarks/baselines.py --no-train --results A/results.json B/results.json  # two streams' runs
+    python benchmarks/baselines.py --algos ppo --only-seeds 4000 5000 --out runs/baselines-ppo-45  # a second stream
 
 Writes ``<out>/results.json`` (kept between calls: runs already there are not repeated),
 ``docs/figures/baselines_learning_curves.png`` and the tables' Markdown on stdout (paste them
@@ -74,6 +75,15 @@ def main(argv: list[str] | None = None) -> int:
         help=f"recipes to run, by name (omr_gym/hyperparams/<name>.yml): {', '.join(recipes())}",
     )
     parser.add_argument("--seeds", type=int, default=5, help="seed indices 0..n-1 (rl-zoo3 seeds 1000, 2000, ...)")
+    parser.add_argument(
+        "--only-seeds",
+        nargs="+",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="rl-zoo3 seeds to run instead of the first --seeds (e.g. 4000 5000: another training stream beside one "
+        "running 1000-3000, into its own --out; --results tabulates them together)",
+    )
     parser.add_argument("--steps", nargs="*", default=[], help="algo=steps overrides of the recipes' n_timesteps")
     parser.add_argument("--points", type=int, default=6, help="checkpoints on the learning curve")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "baselines")
@@ -99,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--results reads results files for the table only: it needs --no-train")
     if args.seeds < 1:
         parser.error(f"--seeds must be a positive integer, got {args.seeds}")
+    bad = [seed for seed in args.only_seeds or [] if seed < train_seed(0) or train_seed(seed // 1000 - 1) != seed]
+    if bad:
+        parser.error(f"--only-seeds takes the table's rl-zoo3 seeds (1000, 2000, ...), got {bad[0]}")
+    seeds = args.only_seeds if args.only_seeds is not None else [train_seed(index) for index in range(args.seeds)]
     try:
         merged = merge_results(args.results) if args.results is not None else None
     except ValueError as error:
@@ -111,8 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = merged if merged is not None else json.loads(store.read_text()) if store.is_file() else []
     for algo in args.algos:
         digest = _digest(algo, args)  # a changed recipe or validation trains again
-        for index in range(args.seeds):
-            seed, steps = train_seed(index), budgets[algo]
+        for seed in seeds:
+            steps = budgets[algo]
             if any(r["algo"] == algo and r["seed"] == seed and r["steps"] == steps and r.get("recipe") == digest
                    for r in rows):  # fmt: skip
                 continue

@@ -219,10 +219,22 @@ def test_the_script_tabulates_the_runs_of_several_results_files_without_training
     # The summary: the mean ± std of the paper ratio over the seeds of both files.
     assert "| PPO | 2 (1000, 2000) | 100 | 7 ± 0 s | 1.000 ± 0.100 |" in done.stdout
     assert (tmp_path / "curves.png").is_file() and not (out / "results.json").exists()  # nothing written
+    only = _script(*common, "--only-seeds", "2000", "3000", "--results", str(ppo), str(sac), cwd=tmp_path)
+    assert only.returncode == 0, only.stderr
+    assert [line for line in only.stdout.splitlines() if line.startswith("missing:")] == [
+        "missing: ppo seed 3000 for 100 steps",  # only the seeds asked for are looked for
+        "missing: sac seed 2000 for 100 steps",
+        "missing: sac seed 3000 for 100 steps",
+    ]
     for args, message in (
         (["--results", str(ppo)], "--results reads results files for the table only: it needs --no-train"),
         (["--no-train", "--results", str(tmp_path / "none.json")], "results file"),
         (["--no-train", "--seeds", "0"], "--seeds must be a positive integer, got 0"),
+        (
+            ["--no-train", "--only-seeds", "1500"],
+            "--only-seeds takes the table's rl-zoo3 seeds (1000, 2000, ...), got 1500",
+        ),
+        (["--no-train", "--only-seeds", "0"], "got 0"),
     ):
         refused = _script(*args, "--out", str(out), cwd=tmp_path)
         assert refused.returncode == 2 and message in refused.stderr, refused.stderr
