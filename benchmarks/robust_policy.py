@@ -101,6 +101,11 @@ GUARDED_RUN = {
 FIELDS = ("cost", "violations", "limit_excess", "known_limit_steps", "steps")
 
 
+def _worker_init() -> None:
+    """A pool worker: one OpenMP thread, set before its first heavy import (never in the caller's process)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
 def _episode(job: tuple[str, str, str, str, float, int, bool]) -> dict[str, Any]:
     """One episode of ``who`` on ``path`` from ``reset(seed)`` (the module docstring).
 
@@ -109,7 +114,6 @@ def _episode(job: tuple[str, str, str, str, float, int, bool]) -> dict[str, Any]
     :class:`omr_gym.guard.PlantGuardedAgent`).  ``paper``: from the paper's start (the plant
     still drawn from ``seed``, so that every agent meets the same robot).
     """
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     from harness.grid import GuardWatch
     from omr_gym.guard import GuardedAgent, PlantGuardedAgent
     from omr_gym.rollout import rollout
@@ -472,7 +476,7 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     keys.append(key(who, digest, label, seed))
     if jobs:
-        with mp.get_context("spawn").Pool(args.workers) as pool:
+        with mp.get_context("spawn").Pool(args.workers, initializer=_worker_init) as pool:
             for i, result in enumerate(pool.imap(_episode, jobs), start=1):
                 episodes[keys[i - 1]] = result
                 if args.cache is not None and (i % 20 == 0 or i == len(jobs)):  # kept if the run is stopped
