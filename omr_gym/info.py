@@ -22,12 +22,11 @@ fields :data:`TRUTH_FIELDS` in both envs: values of the stated shapes in the sin
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from omr_gym.backend import NUMPY, Namespace, Value
+from omr_gym.backend import MATH, NUMPY, Namespace, Value
 from omr_gym.cost import StageCost
 from omr_gym.dynamics import Advance, LawEvaluation
 
@@ -129,6 +128,11 @@ RESET_KEYS = tuple(k.name for k in INFO_KEYS if k.when == "reset")
 STEP_KEYS = tuple(k.name for k in INFO_KEYS if k.when == "step")
 
 
+def speeds(u: Value, v: Value, k_s: Value, u_R: Value, xp: Namespace = NUMPY) -> tuple[Value, Value]:
+    """``info["speed"]`` (the ground speed |(u, v)|, m/s) and ``info["virtual_vehicle_speed"]`` (k_s u_R, m/s)."""
+    return xp.hypot(u, v), k_s * u_R
+
+
 def state_info(
     x: Value, y: Value, theta: Value, s: Value, ev: LawEvaluation, u_feasible: Value, xp: Namespace = NUMPY
 ) -> dict[str, Any]:
@@ -162,13 +166,14 @@ def step_info(
     """
     _, _, _, _, commanded, applied, _, _, body = step  # unpacked: cheaper than named look-ups per step
     u, v, _ = body
+    speed, virtual = speeds(u, v, ev.law.k_s, u_R, xp)
     return {
         "wheel_speeds_commanded": xp.stack(commanded),
         "wheel_speeds_applied": xp.stack(applied),
         "body_velocity": xp.stack(body),
         "saturated": cost.saturated,
-        "speed": xp.hypot(u, v),
-        "virtual_vehicle_speed": ev.law.k_s * u_R,
+        "speed": speed,
+        "virtual_vehicle_speed": virtual,
         "action": u_R,
         "cost_tracking": cost.tracking,
         "cost_speed": cost.speed,
@@ -220,6 +225,7 @@ def float_info(
     """
     if commanded is None or cost is None:
         return {"s": s, "pose": pose, "tracking_errors": errors, "max_feasible_speed": u_feasible, TRUTH_KEY: truth}
+    speed, virtual = speeds(u, v, k_s, u_R, MATH)
     return {
         "s": s,
         "pose": pose,
@@ -230,8 +236,8 @@ def float_info(
         "wheel_speeds_applied": applied,
         "body_velocity": body,
         "saturated": cost.saturated,
-        "speed": math.hypot(u, v),
-        "virtual_vehicle_speed": k_s * u_R,
+        "speed": speed,
+        "virtual_vehicle_speed": virtual,
         "action": action,
         "cost_tracking": cost.tracking,
         "cost_speed": cost.speed,
