@@ -420,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--cache", type=Path, default=None, help="JSON file keeping every episode between runs")
     parser.add_argument("--json", type=Path, default=None, help="write the report's numbers to this JSON file")
-    parser.add_argument("--rliable", action="store_true", help="also rliable's IQM / median / mean with 95 % CIs")
+    parser.add_argument("--rliable", action="store_true", help="also rliable's IQM / median / mean with 95 %% CIs")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications (--rliable)")
     parser.add_argument("--figure", type=Path, default=None, help="the performance profiles' PNG (--rliable)")
     args = parser.parse_args(argv)
