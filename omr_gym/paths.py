@@ -295,6 +295,7 @@ class _FourierMap:
         self._size = min(size, int(table_size))
         self._h = self.length / self._size
         self._table: tuple[np.ndarray, np.ndarray] | None = None
+        self._intervals: np.ndarray | None = None  # (4, size): each interval's end values and slopes
         self._value_list: list[float] | None = None  # the table as lists, for floats
         self._slope_list: list[float] | None = None
 
@@ -336,6 +337,19 @@ class _FourierMap:
             self._table = (value, slope * self._h)
         return self._table
 
+    @property
+    def intervals(self) -> np.ndarray:
+        """(4, size) array: row by row v_i, m_i, v_(i+1), m_(i+1) of :attr:`table` for the interval i.
+
+        The same numbers as the table, laid out so that an array look-up gathers every
+        interval's four coefficients with one ``take`` instead of four fancy indexings and
+        an ``i + 1``.
+        """
+        if self._intervals is None:
+            value, slope = self.table
+            self._intervals = np.array([value[:-1], slope[:-1], value[1:], slope[1:]])
+        return self._intervals
+
     def _build_lists(self) -> None:
         value, slope = self.table
         self._value_list, self._slope_list = value.tolist(), slope.tolist()
@@ -359,21 +373,14 @@ class _FourierMap:
         elif xp.name == "casadi":
             return self.series(s, xp)
         else:
-            values, slopes = self.table
             u = np.asarray(s, dtype=float) / self._h
             i = np.minimum(u.astype(np.int64), self._size - 1)
             tau = u - i
-            j = i + 1
-            v0, v1 = values[i], values[j]
-            m0, m1 = slopes[i], slopes[j]
+            v0, m0, v1, m1 = self.intervals.take(i, axis=1)  # one gather, any shape of s
         tau2 = tau * tau
         tau3 = tau2 * tau
-        return (
-            v0 * (2.0 * tau3 - 3.0 * tau2 + 1.0)
-            + m0 * (tau3 - 2.0 * tau2 + tau)
-            + v1 * (3.0 * tau2 - 2.0 * tau3)
-            + m1 * (tau3 - tau2)
-        )
+        cubic, square = 2.0 * tau3, 3.0 * tau2  # each shared by two of the basis functions (the same floats)
+        return v0 * (cubic - square + 1.0) + m0 * (tau3 - 2.0 * tau2 + tau) + v1 * (square - cubic) + m1 * (tau3 - tau2)
 
     __call__ = at
 
