@@ -15,7 +15,18 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["MATH", "NUMPY", "Namespace", "Triple", "Value", "casadi_ops", "new_named", "wrap_angle"]
+__all__ = [
+    "MATH",
+    "NUMPY",
+    "Columns",
+    "Namespace",
+    "Triple",
+    "Value",
+    "casadi_ops",
+    "columns",
+    "new_named",
+    "wrap_angle",
+]
 
 #: One of :data:`NUMPY`, :data:`MATH` or :func:`casadi_ops`: the operations the maths is written against.
 Namespace = SimpleNamespace
@@ -46,13 +57,42 @@ NUMPY = SimpleNamespace(
     hypot=np.hypot,
 )
 
+_FLOAT64 = np.dtype(float)
+
+
+class Columns(tuple):
+    """The columns of one float64 array (..., k) as a tuple of k views, the array itself as ``stacked``.
+
+    A :data:`Triple` like any other (it unpacks into its views); :data:`NUMPY`'s ``stack`` of it
+    is a copy of ``stacked``, the same numbers as stacking the views again, in one call.  Made
+    by :func:`columns` where an array has just been split into its columns (the saturation's
+    output in :func:`omr_gym.dynamics.drive_wheels`), so that the batched env's info stacks
+    them back with one copy instead of an allocation and k column assignments.
+    """
+
+    stacked: np.ndarray
+
+
+def columns(array: np.ndarray) -> Columns:
+    """The columns of a float64 array (..., k): views ``array[..., j]`` that remember ``array`` (:class:`Columns`)."""
+    array = np.ascontiguousarray(array, _FLOAT64)  # (itself when already so: the saturation's arrays are)
+    if array.ndim == 2:  # the batched env's (N, k): a[:, j] (no Ellipsis)
+        out = tuple.__new__(Columns, [array[:, j] for j in range(array.shape[1])])
+    else:
+        out = tuple.__new__(Columns, [array[..., j] for j in range(array.shape[-1])])
+    out.stacked = array
+    return out
+
 
 def _stack_columns(values: Any) -> np.ndarray:
     """``np.stack(np.broadcast_arrays(*values), axis=-1)``: a new float64 array, values as its last axis.
 
     Written as a loop of column assignments, which is several times quicker for the batched
-    env's few (N,) arrays and scalars than stacking broadcast views.
+    env's few (N,) arrays and scalars than stacking broadcast views; a copy of the array
+    that :class:`Columns` are the columns of.
     """
+    if type(values) is Columns:
+        return values.stacked.copy()
     first = values[0]
     if isinstance(first, np.ndarray) and first.ndim == 1:  # the batched env's (N,) arrays: out[:, j], no Ellipsis
         out = np.empty((first.shape[0], len(values)))
@@ -81,9 +121,6 @@ def _maximum(a: Value, b: Value) -> Value:
 def _minimum(a: Value, b: Value) -> Value:
     """``min(a, b)`` exactly (``a`` unless ``b < a``)."""
     return b if b < a else a
-
-
-_FLOAT64 = np.dtype(float)
 
 
 def _stack(values: Any) -> np.ndarray:

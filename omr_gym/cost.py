@@ -11,7 +11,7 @@ from omr_gym.config import EnvConfig
 from omr_gym.control_law import LawOutput
 from omr_gym.dynamics import LawEvaluation
 
-__all__ = ["SATURATION_TOLERANCE", "StageCost", "over_limit", "stage_cost"]
+__all__ = ["SATURATION_TOLERANCE", "StageCost", "exceeds", "over_limit", "stage_cost"]
 
 #: Relative round-off allowed before a commanded wheel speed counts as over q_max
 #: (``info["saturated"]``): |q_i| > q_max (1 + 1e-9).  The saturation strategy itself acts
@@ -52,7 +52,15 @@ def over_limit(law: LawOutput, u_R: Value, q_limit: Value) -> Value:
     ``info["saturated"]`` is this against the nominal q_max; ``info["truth"]["saturated"]``
     against the true limit of a perturbed robot.
     """
-    return law.peak * u_R > q_limit * (1.0 + SATURATION_TOLERANCE)
+    return exceeds(law.peak * u_R, q_limit)
+
+
+def exceeds(peak_speed: Value, q_limit: Value) -> Value:
+    """Whether a peak commanded wheel speed (m/s, ``law.peak * u_R``) exceeds ``q_limit`` beyond the tolerance.
+
+    :func:`over_limit` of a peak already formed (:func:`stage_cost` forms it once for its three uses).
+    """
+    return peak_speed > q_limit * (1.0 + SATURATION_TOLERANCE)
 
 
 def stage_cost(
@@ -70,17 +78,18 @@ def stage_cost(
     law, q_max, Q = ev.law, config.robot.q_max, config.Q
     tracking = Q[0] * ev.x_e**2 + Q[1] * ev.y_e**2 + Q[2] * ev.theta_e**2
     speed = config.R * (u_R - config.u_ref) ** 2
-    saturated = over_limit(law, u_R, q_max)
+    peak = law.peak * u_R  # the peak commanded wheel speed (over_limit's product), formed once
+    saturated = exceeds(peak, q_max)
     if q_limit is None:
         q_limit, violated = q_max, saturated
     else:
-        violated = over_limit(law, u_R, q_limit)
+        violated = exceeds(peak, q_limit)
     if xp.name == "math":
-        constraint = config.dt * (law.peak * u_R - q_limit) if violated else 0.0
+        constraint = config.dt * (peak - q_limit) if violated else 0.0
         if not (config.wheel_penalty and saturated):
             return new_named(StageCost, (tracking, speed, 0.0, saturated, constraint))
     else:
-        constraint = xp.where(violated, config.dt * (law.peak * u_R - q_limit), 0.0)
+        constraint = xp.where(violated, config.dt * (peak - q_limit), 0.0)
         if xp.name == "numpy" and not config.wheel_penalty:
             return StageCost(tracking, speed, np.zeros(np.shape(tracking)), saturated, constraint)
     e1, e2, e3 = (xp.maximum(xp.abs(q * u_R) - q_max, 0.0) for q in (law.q1, law.q2, law.q3))

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from omr_gym.backend import NUMPY, Namespace, Triple, Value, new_named
+from omr_gym.backend import NUMPY, Namespace, Triple, Value, columns, new_named
 from omr_gym.choices import Choice
 from omr_gym.control_law import LawOutput, control_law, tracking_errors
 from omr_gym.paths import Path, PathFrame
@@ -244,11 +244,11 @@ def drive_wheels(
         drive = ideal_drive(robot)
     commanded = (law.q1 * u_R, law.q2 * u_R, law.q3 * u_R)
     ratio = drive.limit_ratio
-    within = law.peak * u_R <= ratio * robot.q_max  # the peak commanded wheel speed within the limit
-    if saturation is None or (xp.name == "math" and within):  # every strategy leaves such speeds as they are
+    # every strategy leaves speeds within the limit as they are
+    if saturation is None or (xp.name == "math" and _within(law, u_R, ratio, robot.q_max)):
         applied = commanded
     else:
-        applied = _at_limit(commanded, within, ratio, saturation, xp)
+        applied = _at_limit(commanded, law, u_R, ratio, robot.q_max, saturation, xp)
     if drive.lag is None:
         motor = mean = applied
     else:
@@ -262,8 +262,20 @@ def drive_wheels(
     return commanded, applied, motor, effective, body_from_wheels(*effective, robot, drive.wheel_distance)
 
 
-def _at_limit(q: Triple, within: Value, ratio: Value, saturation: SaturationFn, xp: Namespace) -> Triple:
-    """The strategy at the limit ``ratio`` q_max: r sat(q / r); ``within`` (peak <= the limit) passes q."""
+def _within(law: LawOutput, u_R: Value, ratio: Value, q_max: float) -> Value:
+    """Whether the peak wheel speed commanded with u_R is within the drive's limit ``ratio`` q_max."""
+    return law.peak * u_R <= ratio * q_max
+
+
+def _at_limit(
+    q: Triple, law: LawOutput, u_R: Value, ratio: Value, q_max: float, saturation: SaturationFn, xp: Namespace
+) -> Triple:
+    """The strategy at the limit ``ratio`` q_max: r sat(q / r); rows within the limit (:func:`_within`) pass q.
+
+    ``q`` are the wheel speeds the law ``law`` commands with u_R.  On arrays the applied speeds
+    are the :class:`~omr_gym.backend.Columns` of the strategy's output (the info stacks them
+    again with one copy).
+    """
     if xp.name == "math":  # (a float within the limit never gets here)
         stacked = np.array(q, dtype=float)
         out = saturation(stacked) if ratio == 1.0 else saturation(stacked / ratio) * ratio
@@ -273,8 +285,9 @@ def _at_limit(q: Triple, within: Value, ratio: Value, saturation: SaturationFn, 
         out = saturation(stacked)  # rows within the limit come back as they are (every strategy's rule)
     else:  # r sat(q / r) is not q bit for bit where q is within the limit: keep those rows
         r = np.asarray(ratio, dtype=float)[..., None]
-        out = np.where(np.asarray(within)[..., None], stacked, saturation(stacked / r) * r)
-    return out[..., 0], out[..., 1], out[..., 2]
+        within = np.asarray(_within(law, u_R, ratio, q_max))  # only here: the full limit needs no test
+        out = np.where(within[..., None], stacked, saturation(stacked / r) * r)
+    return columns(out)
 
 
 def motor_response(start: Triple, target: Triple, a: Value, b: Value) -> tuple[Triple, Triple]:
