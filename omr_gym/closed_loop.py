@@ -46,7 +46,7 @@ def standstill_steps(count: Any, u_R: Any, config: EnvConfig) -> Any:
     still = u_R <= STANDSTILL_FRACTION * config.u_ref
     if isinstance(count, np.ndarray):
         count = (count + 1) * still  # count + 1 where still, else 0 (one product: cheaper than np.where)
-        if (count == STANDSTILL_STEPS).any():  # the method: np.any's Python wrapper costs as much again
+        if np.count_nonzero(count == STANDSTILL_STEPS):  # a third of .any()'s instructions (no ufunc reduction)
             warn_standstill()
         return count
     count = count + 1 if still else 0

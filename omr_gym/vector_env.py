@@ -142,6 +142,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         self._all.setflags(write=False)
         self._all_masks = {"_" + k: self._all for k in (*STATE_KEYS, *STEP_KEYS)}
         self._started = False
+        self._given = False  # whether the arrays _own_outputs copies went out in an observation or info
         self._standstill = np.zeros(n, dtype=np.int64)  # consecutive steps at a standstill
         self._autoreset = np.zeros(n, dtype=bool)  # next-step mode: sub-envs to reset at the next step
         cfg = self.config
@@ -156,6 +157,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         # The truth's per-step fields (applied, motor, effective, body: (N, 3); saturated: (N,)).
         self._truth_step: dict[str, np.ndarray] = {k: np.zeros((n, 3)) for k in _TRUTH_WHEELS}
         self._truth_step["saturated"] = np.zeros(n, dtype=bool)
+        self._ideal_drive = ideal_drive(cfg.robot)  # the paper's robot's wheels: the same every step
         self._nominal_truth = _constant_truth(cfg.robot.q_max, cfg.robot.wheel_distance, n)
 
     def _build_paths(self, specs: list[Any]) -> list[Path]:
@@ -204,9 +206,12 @@ class OMRPathFollowVectorEnv(VectorEnv):
         """The law at the measured state, the true errors, the feasible speed, the observation and the episode end."""
         cfg, plant = self.config, self._plant
         for path, idx in groups:
-            s = self._s[idx]
+            whole = isinstance(idx, slice)  # every sub-env: the arrays themselves, and new ones kept whole
+            if not whole:
+                self._own_outputs()
+            s = self._s if whole else self._s[idx]
             if plant is None:
-                pose = self._x[idx], self._y[idx], self._theta[idx]
+                pose = (self._x, self._y, self._theta) if whole else (self._x[idx], self._y[idx], self._theta[idx])
             else:
                 pose = self._measured[0, idx], self._measured[1, idx], self._measured[2, idx]
             ev = evaluate_law(State(*pose, s), path, cfg)
@@ -217,10 +222,25 @@ class OMRPathFollowVectorEnv(VectorEnv):
                 true_ev = ev._replace(x_e=errors[0], y_e=errors[1], theta_e=errors[2])
             u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max)
             self._store(idx, ev)
-            self._u_feasible[idx] = u_feasible
             history = plant.in_flight[idx] if self._history and plant is not None else None
-            self._obs[idx] = observe(cfg, path, ev, pose[2], s, u_feasible, self._low, self._high, NUMPY, history)
-            self._off_path[idx], self._path_end[idx] = episode_end(cfg, path, true_ev, s)
+            obs = observe(cfg, path, ev, pose[2], s, u_feasible, self._low, self._high, NUMPY, history)
+            off_path, path_end = episode_end(cfg, path, true_ev, s)
+            if whole:  # new arrays of the sub-envs' own (every one returned by a ufunc or astype)
+                self._u_feasible, self._obs, self._off_path, self._path_end = u_feasible, obs, off_path, path_end
+            else:
+                self._u_feasible[idx], self._obs[idx] = u_feasible, obs
+                self._off_path[idx], self._path_end[idx] = off_path, path_end
+
+    def _own_outputs(self) -> None:
+        """Copy the arrays last handed out before writing into them (observation, s, feasible speed, episode end).
+
+        The step and reset return these arrays themselves (no copy per step); an observation or
+        info already returned must not change when some sub-envs are reset later.
+        """
+        if self._given:
+            self._obs, self._s, self._u_feasible = self._obs.copy(), self._s.copy(), self._u_feasible.copy()
+            self._off_path, self._path_end = self._off_path.copy(), self._path_end.copy()
+            self._given = False
 
     def _store(self, idx: Any, ev: LawEvaluation) -> None:
         """Keep an evaluation of the sub-envs ``idx``: taken whole when it covers every sub-env."""
@@ -235,6 +255,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
 
     def _reset_envs(self, indices: np.ndarray, options: dict[str, Any]) -> None:
         plant = self._plant
+        self._own_outputs()
         for i in indices:
             rng = self.rngs[i]
             if rng is None:
@@ -269,7 +290,8 @@ class OMRPathFollowVectorEnv(VectorEnv):
             x, y, theta = self._x, self._y, self._theta
         else:
             x, y, theta = self._measured
-        info = state_info(x, y, theta, self._s.copy(), self._ev, self._u_feasible.copy(), NUMPY)
+        self._given = True  # s and the feasible speed go out as they are (_own_outputs copies before writing)
+        info = state_info(x, y, theta, self._s, self._ev, self._u_feasible, NUMPY)
         if plant is None:  # the measured keys are the true ones (shared, not copied)
             pose, errors, constant = info["pose"], info["tracking_errors"], self._nominal_truth
         else:
@@ -305,7 +327,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         if a.shape not in ((self.num_envs,), (self.num_envs, 1)):
             raise ValueError(f"actions must have shape ({self.num_envs}, 1) or ({self.num_envs},), got {a.shape}")
         a = a.reshape(self.num_envs).astype(float)
-        if not np.isfinite(a).all():  # the method, without np.all's Python wrapper
+        if np.count_nonzero(np.isfinite(a)) < self.num_envs:  # count_nonzero: no ufunc reduction (as .all() is)
             raise ValueError(f"actions must be finite, got {a[~np.isfinite(a)][:3]!r}")
         if self.config.action_scale is ActionScale.UNIT:
             u_R = speed_from_action(self.config, np.minimum(np.maximum(a, -1.0), 1.0))
@@ -362,7 +384,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         infos["path"] = np.empty(n, dtype=object)
         infos["path"][:] = self.paths
         infos = {**infos, **{"_" + k: mask for k in infos}}
-        return self._obs.copy(), infos
+        return self._obs, infos
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Step every sub-env with its u_R (m/s); autoreset as ``autoreset_mode`` says (module docstring).
@@ -403,7 +425,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
     def _drive(self) -> Drive:
         """The robots' wheels for this step: the paper's, or each episode's perturbed ones."""
         if self._plant is None:
-            return ideal_drive(self.config.robot)
+            return self._ideal_drive
         m = self._motor
         return self._plant.drive((m[0], m[1], m[2]))
 
@@ -430,21 +452,21 @@ class OMRPathFollowVectorEnv(VectorEnv):
         """Episode ends, infos and autoreset after the sub-envs moved."""
         terminated = self._off_path | self._path_end
         truncated = self._steps >= self.max_episode_steps
-        step_keys.update(off_path=self._off_path.copy(), path_end=self._path_end.copy())
-        step_keys.update(self._state_info())
+        step_keys.update(off_path=self._off_path, path_end=self._path_end)
+        step_keys.update(self._state_info())  # (which marks these arrays handed out)
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
             resetting = self._autoreset.copy()
             self._autoreset = terminated | truncated
-            if resetting.any():  # the sub-envs that ended at the last step start again now
+            if np.count_nonzero(resetting):  # the sub-envs that ended at the last step start again now
                 rewards[resetting] = 0.0
                 terminated[resetting] = False
                 truncated[resetting] = False
                 self._autoreset[resetting] = False
                 infos = self._reset_step_infos(resetting, step_keys)
-                return self._obs.copy(), rewards, terminated, truncated, infos
+                return self._obs, rewards, terminated, truncated, infos
         else:
             done = terminated | truncated
-            if done.any():  # the sub-envs that ended at this step start again now
+            if np.count_nonzero(done):  # the sub-envs that ended at this step start again now
                 final_obs = np.full(self.num_envs, None, dtype=object)
                 for i in np.flatnonzero(done):
                     final_obs[i] = self._obs[i].copy()
@@ -455,9 +477,9 @@ class OMRPathFollowVectorEnv(VectorEnv):
                     final_info=_masked(step_keys, done),
                     _final_info=done,
                 )
-                return self._obs.copy(), rewards, terminated, truncated, infos
+                return self._obs, rewards, terminated, truncated, infos
         infos = {**step_keys, **self._all_masks}
-        return self._obs.copy(), rewards, terminated, truncated, infos
+        return self._obs, rewards, terminated, truncated, infos
 
     def _reset_step_infos(self, resetting: np.ndarray, step_keys: dict[str, Any]) -> dict[str, Any]:
         """Reset the sub-envs ``resetting`` at the end of a step; the step's infos around it.

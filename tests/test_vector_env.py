@@ -248,3 +248,46 @@ def test_the_slots_an_info_mask_leaves_out_hold_what_the_sync_env_puts_there():
         else:
             assert not np.any(left_out), key
     assert partial["cost"].tolist() == [True, False, False] and partial["path"].tolist() == [False, True, True]
+
+
+def _snapshot(value):
+    """A deep copy of a step's or reset's outputs (arrays copied, dicts rebuilt, Path objects kept)."""
+    if isinstance(value, dict):
+        return {k: _snapshot(v) for k, v in value.items()}
+    if isinstance(value, tuple):
+        return tuple(_snapshot(v) for v in value)
+    return value.copy() if isinstance(value, np.ndarray) else value
+
+
+def _assert_same(before, after, where=""):
+    if isinstance(before, dict):
+        assert before.keys() == after.keys(), where
+        for key in before:
+            _assert_same(before[key], after[key], f"{where}/{key}")
+    elif isinstance(before, tuple):
+        for i, (b, a) in enumerate(zip(before, after, strict=True)):
+            _assert_same(b, a, f"{where}[{i}]")
+    elif isinstance(before, np.ndarray) and before.dtype != object:
+        np.testing.assert_array_equal(after, before, err_msg=where)
+
+
+@pytest.mark.parametrize("mode", ["next-step", "same-step"])
+@pytest.mark.parametrize("paths", [None, ["eight", "circle", "eight", "random"]])
+def test_returned_observations_and_infos_do_not_change_when_later_steps_reset_sub_envs(mode, paths):
+    # The env hands out its own arrays (the observation, s, the feasible speed, the episode
+    # ends) without copying them at every step; a later reset of some sub-envs must not write into them.
+    venv = OMRPathFollowVectorEnv(num_envs=4, paths=paths, max_episode_steps=7, autoreset_mode=mode)
+    outputs = [venv.reset(seed=5)]
+    kept = [_snapshot(outputs[0])]
+    rng = np.random.default_rng(0)
+    for k in range(30):
+        if k % 9 == 4:  # some sub-envs reset by hand between the steps
+            out = venv.reset(options={"reset_mask": np.array([True, False, False, True])})
+        else:
+            out = venv.step(rng.uniform(0.0, 0.4, size=(4, 1)))
+        outputs.append(out)
+        kept.append(_snapshot(out))
+    for i, (out, copy) in enumerate(zip(outputs, kept, strict=True)):
+        _assert_same(copy, out, f"call {i}")
+    steps = [out for out in outputs if len(out) == 5]
+    assert any(out[2].any() or out[3].any() for out in steps)  # sub-envs did end and reset in between
