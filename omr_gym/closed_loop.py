@@ -144,5 +144,10 @@ def episode_end(config: EnvConfig, path: Path, ev: LawEvaluation, s: Value, xp: 
     """
     near = xp.sqrt(ev.x_e * ev.x_e + ev.y_e * ev.y_e) <= config.max_distance
     off_path = xp.logical_not(near)
-    at_end = (s >= path.length) & (not path.closed)
+    if not path.closed:
+        at_end = s >= path.length
+    elif xp.name == "math":
+        at_end = False
+    else:  # a loop has no end: False of s's shape (what (s >= L) & False gives, without its two array operations)
+        at_end = np.zeros(np.shape(s), dtype=bool)
     return new_named(EpisodeEnd, (off_path, at_end))
