@@ -294,6 +294,7 @@ class _FourierMap:
             size *= 2
         self._size = min(size, int(table_size))
         self._h = self.length / self._size
+        self._array_steps = (np.array(self._h), np.array(self._size - 1, dtype=np.int64))  # h and size - 1
         self._table: tuple[np.ndarray, np.ndarray] | None = None
         self._intervals: np.ndarray | None = None  # (4, size): each interval's end values and slopes
         self._value_list: list[float] | None = None  # the table as lists, for floats
@@ -373,8 +374,9 @@ class _FourierMap:
         elif xp.name == "casadi":
             return self.series(s, xp)
         else:
-            u = np.asarray(s, dtype=float) / self._h
-            i = np.minimum(u.astype(np.int64), self._size - 1)
+            h, last = self._array_steps  # 0-d arrays: a ufunc converts a Python number operand at every call
+            u = np.asarray(s, dtype=float) / h
+            i = np.minimum(u.astype(np.int64), last)
             tau = u - i
             v0, m0, v1, m1 = self.intervals.take(i, axis=1)  # one gather, any shape of s
         tau2 = tau * tau

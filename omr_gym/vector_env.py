@@ -157,6 +157,9 @@ class OMRPathFollowVectorEnv(VectorEnv):
         # The truth's per-step fields (applied, motor, effective, body: (N, 3); saturated: (N,)).
         self._truth_step: dict[str, np.ndarray] = {k: np.zeros((n, 3)) for k in _TRUTH_WHEELS}
         self._truth_step["saturated"] = np.zeros(n, dtype=bool)
+        # The action box as 0-d float64 arrays: the same clip, without a ufunc's conversion of a Python float per call.
+        unit = cfg.action_scale is ActionScale.UNIT
+        self._action_bounds = (np.array(-1.0 if unit else 0.0), np.array(1.0 if unit else cfg.u_max))
         self._ideal_drive = ideal_drive(cfg.robot)  # the paper's robot's wheels: the same every step
         self._nominal_truth = _constant_truth(cfg.robot.q_max, cfg.robot.wheel_distance, n)
 
@@ -329,10 +332,9 @@ class OMRPathFollowVectorEnv(VectorEnv):
         a = a.reshape(self.num_envs).astype(float)
         if np.count_nonzero(np.isfinite(a)) < self.num_envs:  # count_nonzero: no ufunc reduction (as .all() is)
             raise ValueError(f"actions must be finite, got {a[~np.isfinite(a)][:3]!r}")
-        if self.config.action_scale is ActionScale.UNIT:
-            u_R = speed_from_action(self.config, np.minimum(np.maximum(a, -1.0), 1.0))
-        else:
-            u_R = np.minimum(np.maximum(a, 0.0), self.config.u_max)
+        low, high = self._action_bounds
+        np.minimum(np.maximum(a, low, out=a), high, out=a)  # in place: a is astype's copy
+        u_R = speed_from_action(self.config, a) if self.config.action_scale is ActionScale.UNIT else a
         self._standstill = standstill_steps(self._standstill, u_R, self.config)
         return u_R
 
