@@ -26,6 +26,7 @@ __all__ = [
 
 #: Consecutive steps at a standstill (5 s) after which the env warns, once, that the robot stands still.
 STANDSTILL_STEPS = 100
+_STANDSTILL_ARRAY, _ONE = np.array(STANDSTILL_STEPS), np.array(1)
 #: A u_R of at most this fraction of u_ref counts as a standstill (0.2 mm/s at u_ref = 0.2 m/s).
 STANDSTILL_FRACTION = 1e-3
 STANDSTILL_MESSAGE = (
@@ -44,9 +45,9 @@ def standstill_steps(count: Any, u_R: Any, config: EnvConfig) -> Any:
     action scale: the check is on u_R, not on the action.
     """
     still = u_R <= STANDSTILL_FRACTION * config.u_ref
-    if isinstance(count, np.ndarray):
-        count = (count + 1) * still  # count + 1 where still, else 0 (one product: cheaper than np.where)
-        if np.count_nonzero(count == STANDSTILL_STEPS):  # a third of .any()'s instructions (no ufunc reduction)
+    if isinstance(count, np.ndarray):  # (the integers as 0-d arrays: a ufunc converts a Python int at every call)
+        count = (count + _ONE) * still  # count + 1 where still, else 0 (one product: cheaper than np.where)
+        if np.count_nonzero(count == _STANDSTILL_ARRAY):  # a third of .any()'s instructions (no ufunc reduction)
             warn_standstill()
         return count
     count = count + 1 if still else 0

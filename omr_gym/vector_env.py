@@ -160,6 +160,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         # The action box as 0-d float64 arrays: the same clip, without a ufunc's conversion of a Python float per call.
         unit = cfg.action_scale is ActionScale.UNIT
         self._action_bounds = (np.array(-1.0 if unit else 0.0), np.array(1.0 if unit else cfg.u_max))
+        self._q_max = np.array(cfg.robot.q_max)  # for q_max / peak, likewise
         self._ideal_drive = ideal_drive(cfg.robot)  # the paper's robot's wheels: the same every step
         self._nominal_truth = _constant_truth(cfg.robot.q_max, cfg.robot.wheel_distance, n)
 
@@ -223,7 +224,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
                 errors = tracking_errors(self._x[idx], self._y[idx], self._theta[idx], ev.frame)
                 self._true_errors[:, idx] = errors
                 true_ev = ev._replace(x_e=errors[0], y_e=errors[1], theta_e=errors[2])
-            u_feasible = max_feasible_speed(ev.law, cfg.robot.q_max)
+            u_feasible = max_feasible_speed(ev.law, self._q_max)
             self._store(idx, ev)
             history = plant.in_flight[idx] if self._history and plant is not None else None
             obs = observe(cfg, path, ev, pose[2], s, u_feasible, self._low, self._high, NUMPY, history)
