@@ -11,7 +11,7 @@ import pickle
 import casadi
 import numpy as np
 
-from omr_gym.backend import MATH, NUMPY, casadi_ops, wrap_angle
+from omr_gym.backend import MATH, NUMPY, Columns, casadi_ops, columns, wrap_angle
 from omr_gym.closed_loop import episode_end
 from omr_gym.config import make_config
 from omr_gym.control_law import LawOutput
@@ -84,3 +84,19 @@ def test_named_results_have_every_field_on_every_backend() -> None:
             assert type(result) in (LawEvaluation, PathFrame, LawOutput, Advance, StageCost, EpisodeEnd)
             assert len(result) == len(type(result)._fields)
             assert result == type(result)(*result)  # the class's own constructor gives the same tuple
+
+
+def test_stacking_columns_gives_a_copy_of_their_array_and_what_stacking_the_views_gives():
+    array = np.random.default_rng(0).normal(size=(5, 3))
+    array[1, 2], array[3, 0] = -0.0, np.nan
+    cols = columns(array)
+    assert isinstance(cols, Columns) and len(cols) == 3
+    q1, q2, q3 = cols  # a Triple like any other
+    np.testing.assert_array_equal(q2, array[:, 1])
+    stacked = NUMPY.stack(cols)
+    again = NUMPY.stack(tuple(cols))  # the views stacked by column assignments
+    assert stacked is not array and not np.shares_memory(stacked, array)
+    assert stacked.dtype == again.dtype == np.float64 and stacked.flags.c_contiguous
+    assert stacked.tobytes() == again.tobytes() == array.tobytes()  # bit for bit, signed zero and NaN included
+    stacked[0, 0] = 7.0
+    assert array[0, 0] != 7.0
