@@ -97,7 +97,7 @@ class GuardedAgent:
         return getattr(self.__dict__["agent"], name)
 
 
-class WheelLimitGuard(gym.Wrapper):
+class WheelLimitGuard(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """A Gymnasium wrapper that applies :func:`guard_speed` to every action of the env.
 
     The action is first clipped to the action space (as the env does), then limited by the
@@ -129,6 +129,8 @@ class WheelLimitGuard(gym.Wrapper):
                 f"WheelLimitGuard guards OMRPathFollow-v0 (it reads info['max_feasible_speed']), got {env.unwrapped!r}"
             )
         self.penalty = non_negative_float("penalty", penalty)
+        # The spec records the penalty, so that gym.make(env.spec) rebuilds the guarded env.
+        gym.utils.RecordConstructorArgs.__init__(self, penalty=self.penalty)
         super().__init__(env)
         self._limit = math.inf
 
@@ -308,7 +310,7 @@ class PlantGuardedAgent:
         return getattr(self.__dict__["agent"], name)
 
 
-class PlantWheelLimitGuard(gym.Wrapper):
+class PlantWheelLimitGuard(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """A Gymnasium wrapper that passes every action through a :class:`PlantGuard`.
 
     The action is clipped to the action space, mapped to u_R, limited by the guard and sent
@@ -326,6 +328,7 @@ class PlantWheelLimitGuard(gym.Wrapper):
         config = getattr(env.unwrapped, "config", None)
         if not isinstance(config, EnvConfig):
             raise ValueError(f"PlantWheelLimitGuard guards OMRPathFollow-v0, got {env.unwrapped!r}")
+        gym.utils.RecordConstructorArgs.__init__(self, margin=margin)
         super().__init__(env)
         self.plant_guard = PlantGuard(config, margin)
         self._info: dict[str, Any] = {}

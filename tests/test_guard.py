@@ -151,3 +151,15 @@ def test_rollout_refuses_what_is_not_a_speed_naming_the_agent(value):
 @pytest.mark.parametrize("value", [0.2, np.float32(0.2), np.array([0.2]), np.array(0.2), 1])
 def test_rollout_accepts_numbers_and_one_element_arrays(value):
     assert rollout(gym.make(ENV_ID), _Returns(value), seed=0, max_steps=3).steps == 3
+
+
+def test_the_guard_passes_gymnasiums_env_checker_and_is_recreated_from_its_spec():
+    # A wrapper without RecordConstructorArgs has a spec that cannot be remade (Gymnasium's
+    # check_env refuses it, and gym.make(spec) loses the guard's penalty).
+    from gymnasium.utils.env_checker import check_env
+
+    env = WheelLimitGuard(gym.make(ENV_ID, saturation="scale"), penalty=2.5)
+    check_env(env, skip_render_check=True)
+    remade = gym.make(env.spec)
+    assert isinstance(remade, WheelLimitGuard) and remade.penalty == 2.5
+    assert remade.unwrapped.config.saturation == env.unwrapped.config.saturation

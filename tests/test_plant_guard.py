@@ -95,3 +95,12 @@ def test_float32_actions_never_cross_the_limit():
 def test_bad_margins_are_refused(margin, match):
     with pytest.raises(ValueError, match=match):
         PlantGuard(gym.make(ENV_ID).unwrapped.config, margin)
+
+
+def test_the_plant_guard_passes_gymnasiums_env_checker_and_is_recreated_from_its_spec():
+    from gymnasium.utils.env_checker import check_env
+
+    env = PlantWheelLimitGuard(gym.make(ENV_ID, perturbation="realistic"), margin=0.05)
+    check_env(env, skip_render_check=True)
+    remade = gym.make(env.spec)
+    assert isinstance(remade, PlantWheelLimitGuard) and remade.plant_guard.margin == 0.05
