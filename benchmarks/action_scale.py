@@ -20,6 +20,7 @@ from stable_baselines3 import PPO
 
 import omr_gym  # noqa: F401  (registers the env)
 from agents.constant import ConstantSpeedAgent
+from harness.cli import Parser, positive_int
 from omr_gym.observation import speed_from_action
 from omr_gym.rollout import rollout
 
@@ -40,8 +41,8 @@ class Deterministic:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=3, help="untrained policies per scale (default: 3)")
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=positive_int, default=3, help="untrained policies per scale (default: 3)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")  # the env's stand-still warning is the point here

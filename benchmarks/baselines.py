@@ -28,6 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from harness.cli import Parser, non_negative_int, positive_int  # noqa: E402
 from harness.signals import run_cli  # noqa: E402  the standard library only: installed before the heavy imports
 
 
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     from harness.zoo import load_agent, recipe_hyperparams, trains_behind_guard
     from omr_gym.hyperparams import recipes
 
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
         "--algos",
         nargs="+",
@@ -74,18 +75,20 @@ def main(argv: list[str] | None = None) -> int:
         metavar="RECIPE",
         help=f"recipes to run, by name (omr_gym/hyperparams/<name>.yml): {', '.join(recipes())}",
     )
-    parser.add_argument("--seeds", type=int, default=5, help="seed indices 0..n-1 (rl-zoo3 seeds 1000, 2000, ...)")
+    parser.add_argument(
+        "--seeds", type=positive_int, default=5, help="seed indices 0..n-1 (rl-zoo3 seeds 1000, 2000, ...)"
+    )
     parser.add_argument(
         "--only-seeds",
         nargs="+",
-        type=int,
+        type=non_negative_int,
         default=None,
         metavar="SEED",
         help="rl-zoo3 seeds to run instead of the first --seeds (e.g. 4000 5000: another training stream beside one "
         "running 1000-3000, into its own --out; --results tabulates them together)",
     )
     parser.add_argument("--steps", nargs="*", default=[], help="algo=steps overrides of the recipes' n_timesteps")
-    parser.add_argument("--points", type=int, default=6, help="checkpoints on the learning curve")
+    parser.add_argument("--points", type=positive_int, default=6, help="checkpoints on the learning curve")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "baselines")
     parser.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "baselines_learning_curves.png")
     parser.add_argument("--no-train", action="store_true", help="only tabulate the runs already in results.json")
@@ -99,11 +102,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--evaluations",
-        type=int,
+        type=non_negative_int,
         default=0,
         help=f"validations per run, the table then evaluates the best (0: none, the last model; e.g. {EVALUATIONS})",
     )
-    parser.add_argument("--eval-episodes", type=int, default=EVAL_EPISODES, help="episodes per validation")
+    parser.add_argument("--eval-episodes", type=positive_int, default=EVAL_EPISODES, help="episodes per validation")
     args = parser.parse_args(argv)
     if args.results is not None and not args.no_train:
         parser.error("--results reads results files for the table only: it needs --no-train")

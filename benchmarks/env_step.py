@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 import omr_gym  # noqa: F401  (registers the env)
+from harness.cli import Parser, positive_int
 
 
 def steps_per_second(env: gym.Env, action: np.ndarray, steps: int) -> float:
@@ -33,9 +34,9 @@ def steps_per_second(env: gym.Env, action: np.ndarray, steps: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=20000, help="steps per env and repeat (default: 20000)")
-    parser.add_argument("--repeats", type=int, default=7, help="interleaved repeats (default: 7)")
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=positive_int, default=20000, help="steps per env and repeat (default: 20000)")
+    parser.add_argument("--repeats", type=positive_int, default=7, help="interleaved repeats (default: 7)")
     args = parser.parse_args()
 
     cases = {

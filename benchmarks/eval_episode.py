@@ -14,7 +14,6 @@ docs/scaling.md has the figures of this machine.
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import statistics
@@ -26,6 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from harness.catalogue import UnknownAgentError, agent_spec
+from harness.cli import Parser, positive_float, positive_int
 from harness.grid import Task, _run_task, run_episode, run_grid
 from harness.settings import build_config
 
@@ -43,13 +43,13 @@ def _agents(text: str | None) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = Parser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", default=None, help="comma-separated (default VC,FS,MPC15[,MPC15-oracle])")
     parser.add_argument("--perturbation", default="nominal,realistic", help="comma-separated presets")
-    parser.add_argument("--episodes", type=int, default=3, help="episodes per agent and preset (seeds 0..N-1)")
-    parser.add_argument("--episode-seconds", type=float, default=60.0)
+    parser.add_argument("--episodes", type=positive_int, default=3, help="episodes per agent and preset (seeds 0..N-1)")
+    parser.add_argument("--episode-seconds", type=positive_float, default=60.0)
     parser.add_argument("--ray", action="store_true", help="also time a small grid on the pool and on Ray")
-    parser.add_argument("--workers", type=int, default=2, help="pool processes / Ray CPUs for --ray")
+    parser.add_argument("--workers", type=positive_int, default=2, help="pool processes / Ray CPUs for --ray")
     args = parser.parse_args()
 
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}")

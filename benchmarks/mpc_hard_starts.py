@@ -37,6 +37,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import omr_gym  # noqa: F401  (registers the env)
 from agents.mpc import MPCAgent
+from harness.cli import Parser, non_negative_float, non_negative_int, positive_float, positive_int, positive_ints
 from omr_gym.paths import Circle, Path
 
 FAMILIES = ("eight", "random", "circle")
@@ -173,23 +174,27 @@ def report(results: list[Outcome]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the sweep and print the counts."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--families", default=",".join(FAMILIES), help="comma-separated, from eight,random,circle")
-    parser.add_argument("--horizons", default="3,15", help="comma-separated horizons N (default 3,15)")
-    parser.add_argument("--starts", type=int, default=100, help="starts per family (default 100)")
-    parser.add_argument("--radius", type=float, default=1.4, help="largest start offset in m (default 1.4)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the starts (default 0)")
-    parser.add_argument("--terminal-weight", type=float, default=1.0, help="MPCSettings.terminal_weight (default 1)")
     parser.add_argument(
-        "--progress-speed", type=float, default=None, help="MPCSettings.progress_speed (default u_ref/2)"
+        "--horizons", type=positive_ints, default=(3, 15), help="comma-separated horizons N (default 3,15)"
     )
-    parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    parser.add_argument("--starts", type=positive_int, default=100, help="starts per family (default 100)")
+    parser.add_argument("--radius", type=positive_float, default=1.4, help="largest start offset in m (default 1.4)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of the starts (default 0)")
+    parser.add_argument(
+        "--terminal-weight", type=non_negative_float, default=1.0, help="MPCSettings.terminal_weight (default 1)"
+    )
+    parser.add_argument(
+        "--progress-speed", type=positive_float, default=None, help="MPCSettings.progress_speed (default u_ref/2)"
+    )
+    parser.add_argument("--jobs", type=positive_int, default=2, help="worker processes (default 2)")
     args = parser.parse_args(argv)
     families = [f for f in args.families.split(",") if f]
     unknown = set(families) - set(FAMILIES)
     if unknown:
         parser.error(f"unknown families {sorted(unknown)}; valid: {FAMILIES}")
-    horizons = [int(h) for h in args.horizons.split(",")]
+    horizons = list(args.horizons)
     settings = {"terminal_weight": args.terminal_weight, "progress_speed": args.progress_speed}
     tasks: list[Any] = [
         (start, h, settings)

@@ -26,6 +26,7 @@ import numpy as np
 import omr_gym  # noqa: F401  (registers the env)
 from agents.mpc_plant import PlantMPCAgent, robust_plant
 from harness.catalogue import agent_spec, make_agent
+from harness.cli import Parser, non_negative_int, positive_float, positive_int
 from omr_gym.info import TRUTH_KEY
 
 
@@ -63,18 +64,30 @@ def episode(env: gym.Env, agent, seed: int) -> dict[str, float]:
     }
 
 
+def _seed_range(text: str) -> range:
+    """``first:stop`` as the reset seeds first..stop-1 (at least one)."""
+    first, _, stop = text.partition(":")
+    try:
+        seeds = range(non_negative_int(first), non_negative_int(stop))
+    except argparse.ArgumentTypeError:
+        seeds = range(0)
+    if not seeds:
+        raise argparse.ArgumentTypeError(f"must be first:stop with 0 <= first < stop, got {text!r}")
+    return seeds
+
+
 def main() -> None:
     """Run the grid and print one line per agent and path."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = Parser(description=__doc__.split("\n")[0])
     p.add_argument("--preset", default="realistic")
     p.add_argument("--paths", default="eight,random")
-    p.add_argument("--seeds", default="0:20", help="first:stop (stop excluded)")
+    p.add_argument("--seeds", type=_seed_range, default=range(20), help="first:stop (stop excluded)")
     p.add_argument("--agents", default="MPC15,MPC15-oracle,MPC15-robust")
     p.add_argument("--margins", default="", help="comma-separated robust margins to sweep")
-    p.add_argument("--seconds", type=float, default=60.0)
-    p.add_argument("--horizon", type=int, default=15)
+    p.add_argument("--seconds", type=positive_float, default=60.0)
+    p.add_argument("--horizon", type=positive_int, default=15)
     a = p.parse_args()
-    first, stop = (int(v) for v in a.seeds.split(":"))
+    first, stop = a.seeds.start, a.seeds.stop
     names = [n for n in a.agents.split(",") if n]
     names += [f"MPC{a.horizon}-robust@{m}" for m in a.margins.split(",") if m]
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())

@@ -29,6 +29,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import omr_gym  # noqa: F401  (registers the env)
 from agents.mpc import MPCAgent, reference_nlp
+from harness.cli import Parser, non_negative_int, positive_int, positive_ints
 
 
 def cpu_model() -> str:
@@ -81,13 +82,15 @@ def run_baseline(env, horizon: int, states: np.ndarray, **ipopt_options):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--horizons", default="3,15", help="comma-separated horizons N (default 3,15)")
-    parser.add_argument("--steps", type=int, default=1200, help="episode steps (default 1200 = 60 s)")
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument(
+        "--horizons", type=positive_ints, default=(3, 15), help="comma-separated horizons N (default 3,15)"
+    )
+    parser.add_argument("--steps", type=positive_int, default=1200, help="episode steps (default 1200 = 60 s)")
     parser.add_argument("--no-jit", action="store_true", help="run the MPC model on CasADi's virtual machine")
     parser.add_argument(
         "--tight-every",
-        type=int,
+        type=non_negative_int,
         default=1,
         help="also solve every k-th state with a tight ipopt (tol 1e-12, no bound relaxation); 0: skip",
     )
@@ -97,7 +100,7 @@ def main(argv=None) -> int:
         f"casadi {ca.__version__}, numpy {np.__version__}"
     )
     worst_ratio, worst_rel = np.inf, 0.0
-    for horizon in (int(h) for h in args.horizons.split(",")):
+    for horizon in args.horizons:
         env, agent, states, costs, t_mpc, build, saturated = run_mpc(horizon, args.steps, jit=not args.no_jit)
         stats = agent.stats()
         t_base, c_base, ok = run_baseline(env, horizon, states)

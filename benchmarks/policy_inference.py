@@ -22,6 +22,7 @@ import torch
 import omr_gym  # noqa: F401  (registers the env)
 from agents.mpc import MPCAgent
 from agents.policy import PolicyAgent
+from harness.cli import Parser, positive_int
 from omr_gym.rollout import rollout
 
 
@@ -41,13 +42,16 @@ class Recording:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default="models/ppo_omr.zip", help="policy zip (default: models/ppo_omr.zip)")
-    parser.add_argument("--steps", type=int, default=1200, help="episode steps (default: 1200)")
+    parser.add_argument("--steps", type=positive_int, default=1200, help="episode steps (default: 1200)")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
-    agent = PolicyAgent.load(args.model)
+    try:
+        agent = PolicyAgent.load(args.model)
+    except (ValueError, OSError) as error:  # a missing file, not a zip, not an SB3 save
+        parser.error(f"--model: {error}")
     env = agent.make_env()
     mpc = MPCAgent.from_env(env, horizon=15)
     recorder = Recording(mpc)

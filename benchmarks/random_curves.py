@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 import omr_gym  # noqa: F401  (registers the env)
+from harness.cli import Parser, positive_int
 from omr_gym.paths import random_closed_curve
 
 #: Doubles a rejection-loop attempt takes from the generator: radius, 2 x 3 amplitudes, scale.
@@ -126,11 +127,13 @@ def compare(now: dict[str, np.ndarray], path: str) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=2000, help="seeds for the statistics (default: 2000)")
-    parser.add_argument("--timing-seeds", type=int, default=200, help="seeds timed (default: 200)")
-    parser.add_argument("--num-envs", type=int, default=256, help="sub-envs of the batched reset (default: 256)")
-    parser.add_argument("--repeats", type=int, default=5, help="repeats per timing (default: 5)")
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=positive_int, default=2000, help="seeds for the statistics (default: 2000)")
+    parser.add_argument("--timing-seeds", type=positive_int, default=200, help="seeds timed (default: 200)")
+    parser.add_argument(
+        "--num-envs", type=positive_int, default=256, help="sub-envs of the batched reset (default: 256)"
+    )
+    parser.add_argument("--repeats", type=positive_int, default=5, help="repeats per timing (default: 5)")
     parser.add_argument("--save", help="write the per-seed figures to this .npz file")
     parser.add_argument("--compare", help="compare with per-seed figures saved by --save")
     args = parser.parse_args()

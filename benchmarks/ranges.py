@@ -20,7 +20,6 @@
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import platform
@@ -32,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 import omr_gym
+from harness.cli import Parser, non_negative_int, positive_int
 from omr_gym.paths import FigureEight, WaypointPath, _FourierMap
 from omr_gym.validation import RANGES
 
@@ -154,11 +154,11 @@ def corner_episodes(episodes: int, steps: int, rng: np.random.Generator) -> None
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--splines", type=int, default=300)
-    parser.add_argument("--episodes", type=int, default=40)
-    parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=0)
+    parser = Parser(description=__doc__.splitlines()[0])
+    parser.add_argument("--splines", type=positive_int, default=300)
+    parser.add_argument("--episodes", type=positive_int, default=40)
+    parser.add_argument("--steps", type=positive_int, default=200)
+    parser.add_argument("--seed", type=non_negative_int, default=0)
     args = parser.parse_args()
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}")
     rng = np.random.default_rng(args.seed)

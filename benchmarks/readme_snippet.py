@@ -37,6 +37,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from harness.cli import Parser  # noqa: E402  this checkout's harness
+
 #: The line in README.md just above the fenced block this script runs.
 MARKER = "<!-- readme-snippet -->"
 #: The held-out ratio (within the wheel limit) that the README's snippet must reach.
@@ -82,7 +84,7 @@ def _line(label: str, result: dict[str, Any], reference: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--readme", type=Path, default=ROOT / "README.md", help="the README holding the snippet")
     parser.add_argument(
         "--mpc-cache",

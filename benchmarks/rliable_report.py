@@ -34,6 +34,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from harness.cli import Parser, positive_int  # noqa: E402  this checkout's harness
+
 #: The evaluations of a run that can be reported: the raw network, behind the wheel-limit guard.
 RECORDS = ("raw", "guarded")
 #: Constant u_ref's evaluation in MPC15's file for each of :data:`RECORDS`.
@@ -133,7 +135,7 @@ def report(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
         "--results",
         type=Path,
@@ -151,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         help=f"the evaluations to report, comma-separated: {', '.join(RECORDS)} (the network, behind the guard)",
     )
     parser.add_argument("--algos", default="", help="only these algorithms (the runs' algo), comma-separated")
-    parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    parser.add_argument("--reps", type=positive_int, default=2000, help="bootstrap replications")
     parser.add_argument(
         "--figure", type=Path, default=None, help="the performance profiles' PNG (default: beside the first --results)"
     )

@@ -63,6 +63,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from harness.cli import Parser, non_negative_float, positive_int  # noqa: E402  this checkout's harness
+
 STEPS = 1200
 #: The deterministic references: key -> (catalogue name, behind the wheel-limit guard).
 REFERENCES: dict[str, tuple[str, bool]] = {
@@ -393,16 +395,16 @@ def rliable_section(
 
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison and print the Markdown report."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = Parser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--model", action="append", default=None, help="a policy zip, one training seed; repeat for several"
     )
     parser.add_argument("--name", default="PPO-DR", help="the policy's name in the tables")
     parser.add_argument("--perturbation", default="realistic")
-    parser.add_argument("--scale", type=float, default=1.0)
+    parser.add_argument("--scale", type=non_negative_float, default=1.0)
     parser.add_argument("--paths", default="eight,random")
-    parser.add_argument("--seeds", type=int, default=50)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seeds", type=positive_int, default=50)
+    parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--paper", action="store_true", help="also the paper scenario (path eight)")
     parser.add_argument("--robust", action="store_true", help="also MPC15-robust (the design delay and motor lag)")
     parser.add_argument("--oracle", action="store_true", help="also MPC15-oracle (the episode's true plant)")
@@ -421,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=None, help="JSON file keeping every episode between runs")
     parser.add_argument("--json", type=Path, default=None, help="write the report's numbers to this JSON file")
     parser.add_argument("--rliable", action="store_true", help="also rliable's IQM / median / mean with 95 %% CIs")
-    parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications (--rliable)")
+    parser.add_argument("--reps", type=positive_int, default=2000, help="bootstrap replications (--rliable)")
     parser.add_argument("--figure", type=Path, default=None, help="the performance profiles' PNG (--rliable)")
     args = parser.parse_args(argv)
     if args.seeds < 2:

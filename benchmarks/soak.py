@@ -37,6 +37,7 @@ import numpy as np
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[1]))  # this checkout's omr_gym
 import omr_gym
+from harness.cli import Parser, non_negative_float, non_negative_int, positive_int
 from omr_gym.cost import SATURATION_TOLERANCE
 from omr_gym.info import INFO_KEYS
 from omr_gym.paths import Circle, FigureEight, Line, Path, TangentOrientation, WaypointPath
@@ -245,13 +246,18 @@ def single_segment(tally: Tally, rng: np.random.Generator, steps: int, seed: int
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=1_000_000, help="total env-steps (default: 1000000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of everything (default: 0)")
-    parser.add_argument("--batch", type=int, default=256, help="sub-envs of the batched env (default: 256)")
-    parser.add_argument("--segment", type=int, default=200, help="batched steps per configuration (default: 200)")
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=positive_int, default=1_000_000, help="total env-steps (default: 1000000)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of everything (default: 0)")
+    parser.add_argument("--batch", type=positive_int, default=256, help="sub-envs of the batched env (default: 256)")
     parser.add_argument(
-        "--single-share", type=float, default=0.02, help="share of the env-steps taken by single envs (default: 0.02)"
+        "--segment", type=positive_int, default=200, help="batched steps per configuration (default: 200)"
+    )
+    parser.add_argument(
+        "--single-share",
+        type=non_negative_float,
+        default=0.02,
+        help="share of the env-steps taken by single envs (default: 0.02)",
     )
     args = parser.parse_args()
     if args.steps < 1 or args.batch < 1 or args.segment < 1 or not 0.0 <= args.single_share <= 1.0:

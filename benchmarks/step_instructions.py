@@ -23,6 +23,8 @@ import shutil
 import subprocess
 import sys
 
+from harness.cli import Parser, positive_int
+
 
 def run_steps(env_name: str, steps: int) -> None:
     """Step the env ``steps`` times (what callgrind counts)."""
@@ -65,9 +67,9 @@ def count(env_name: str, steps: int) -> int:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="omr", help="omr, pendulum, batched or a perturbation preset (default: omr)")
-    parser.add_argument("--steps", type=int, default=5000, help="steps of the long run (default: 5000)")
+    parser.add_argument("--steps", type=positive_int, default=5000, help="steps of the long run (default: 5000)")
     parser.add_argument("--run", action="store_true", help=argparse.SUPPRESS)  # the counted child
     args = parser.parse_args()
     if args.steps < 5:

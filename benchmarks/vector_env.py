@@ -21,6 +21,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import omr_gym  # noqa: F401  (registers the env)
+from harness.cli import Parser, positive_int
 from omr_gym.sb3 import SB3VecEnv
 
 
@@ -32,10 +33,10 @@ def rate(step, actions: np.ndarray) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--num-envs", type=int, default=256, help="sub-envs N (default: 256)")
-    parser.add_argument("--steps", type=int, default=200, help="batched steps per repeat (default: 200)")
-    parser.add_argument("--repeats", type=int, default=5, help="interleaved repeats (default: 5)")
+    parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--num-envs", type=positive_int, default=256, help="sub-envs N (default: 256)")
+    parser.add_argument("--steps", type=positive_int, default=200, help="batched steps per repeat (default: 200)")
+    parser.add_argument("--repeats", type=positive_int, default=5, help="interleaved repeats (default: 5)")
     parser.add_argument("--observation", default="errors", help="observation variant (default: errors)")
     args = parser.parse_args()
     n = args.num_envs

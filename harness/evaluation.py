@@ -26,6 +26,7 @@ import time
 
 from harness import signals
 from harness.catalogue import AGENT_CHOICES
+from harness.cli import Parser
 from harness.files import OutputDir, OutputDirError, PublishError, new_run_id
 from harness.grid import RolloutError, check_agents, run_evaluation
 from harness.ray_backend import ClusterError
@@ -54,15 +55,9 @@ EPILOG = (
 )
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        # One line, like the other input errors (the usage is in --help).
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The options (argparse exits 2 with one line on a malformed command line)."""
-    parser = _Parser(
+    parser = Parser(
         prog="evaluate.py",
         description="Evaluate agents on OMRPathFollow-v0; print Table 1 (ours beside the paper's) and write "
         "table1.md, results.json and figures/ into --out.",

@@ -25,6 +25,7 @@ import typing
 from typing import Any
 
 from harness import signals
+from harness.cli import Parser
 from harness.pipeline import Resume, RunDirError, prepare_resume, resume, train
 from harness.train_options import OptionsError, TrainOptions
 from omr_gym.choices import Choice
@@ -41,12 +42,6 @@ _EPILOG = (
     "the run directory cannot take a file (a full or vanished disk: the model is kept under $TMPDIR, resumable, "
     "in the folder the message names)."
 )
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> typing.NoReturn:
-        # One line, like the other input errors (the usage is in --help).
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def flag(name: str) -> str:
@@ -87,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     Options not given are absent from the namespace (``argparse.SUPPRESS``), so that the
     dataclass stays the one source of the defaults and ``--resume`` sees what was given.
     """
-    parser = _Parser(prog="train.py", description=_DESCRIPTION, epilog=_EPILOG, argument_default=argparse.SUPPRESS)
+    parser = Parser(prog="train.py", description=_DESCRIPTION, epilog=_EPILOG, argument_default=argparse.SUPPRESS)
     hints = typing.get_type_hints(TrainOptions)
     for f in dataclasses.fields(TrainOptions):
         if f.metadata.get("cli", True):

@@ -51,3 +51,61 @@ def test_every_script_answers_help():
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     failed = {Path(p).relative_to(ROOT).as_posix(): r for p, r in report.items() if r != [0, True]}
     assert not failed, failed
+
+
+#: One bad value per benchmark script: each must be refused by the parser (one line, exit 2)
+#: before any work, not crash later with a traceback (``--steps 0``: a ZeroDivisionError,
+#: ``--jobs 0``: the process pool's ValueError) nor run on it (``--radius -1``).
+BAD_OPTIONS = {
+    "action_scale.py": ["--seeds", "0"],
+    "baselines.py": ["--points", "0"],
+    "env_step.py": ["--steps", "0"],
+    "eval_episode.py": ["--episode-seconds", "nan"],
+    "mpc_hard_starts.py": ["--jobs", "0"],
+    "mpc_plant.py": ["--seeds", "5:2"],
+    "mpc_solve.py": ["--horizons", "0"],
+    "policy_inference.py": ["--model", "README.md"],
+    "random_curves.py": ["--seeds", "0"],
+    "ranges.py": ["--seed", "-1"],
+    "rliable_report.py": ["--results", "README.md", "--reps", "0"],
+    "robust_policy.py": ["--scale", "-1"],
+    "soak.py": ["--batch", "0"],
+    "step_instructions.py": ["--steps", "0"],
+    "vector_env.py": ["--repeats", "inf"],
+}
+
+BAD_DRIVER = r"""
+import contextlib, io, json, runpy, sys
+cases = json.loads(sys.argv[1])
+report = {}
+for path, argv in cases.items():
+    err = io.StringIO()
+    sys.argv = [path, *argv]
+    code = None
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+            runpy.run_path(path, run_name="__main__")
+    except SystemExit as stop:
+        code = stop.code
+    except Exception as error:
+        code = f"{type(error).__name__}: {error}"
+    report[path] = [code, err.getvalue().strip().splitlines()]
+print(json.dumps(report))
+"""
+
+
+def test_every_benchmark_refuses_a_bad_number_with_one_line_and_exit_2():
+    assert set(BAD_OPTIONS) <= {p.name for p in (ROOT / "benchmarks").glob("*.py")}
+    cases = {str(ROOT / "benchmarks" / name): argv for name, argv in BAD_OPTIONS.items()}
+    proc = subprocess.run(
+        [sys.executable, "-c", BAD_DRIVER, json.dumps(cases)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    failed = {Path(p).name: r for p, r in report.items() if r[0] != 2 or len(r[1]) != 1 or "error:" not in r[1][0]}
+    assert not failed, failed
