@@ -25,6 +25,7 @@ tried on the env before any rollout (:func:`check_agents`).
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import os
 import shutil
 import signal
@@ -377,8 +378,13 @@ def _run_parallel(
     pool: ProcessPoolExecutor | None = None
     try:
         with signals.blocked():  # the workers start deaf to signals until worker_init
+            # Spawned, not forked: this process has run the torch policies for their check step,
+            # and a forked child inherits torch's thread pool locked (its first forward pass hangs).
             pool = ProcessPoolExecutor(
-                max_workers=min(workers, len(tasks)), initializer=signals.worker_init, initargs=(os.getpid(), tmpdir)
+                max_workers=min(workers, len(tasks)),
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=signals.worker_init,
+                initargs=(os.getpid(), tmpdir),
             )
             futures = {pool.submit(signals.run_in_worker, fn, t): i for i, t in enumerate(tasks)}
         _collect(futures, results, [label(t) for t in tasks], tick)

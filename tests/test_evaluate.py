@@ -95,6 +95,20 @@ def test_cli_writes_json_table_and_figures(short_run):
     assert not list(out.rglob("*.tmp"))  # atomic writes leave no temporary files
 
 
+def test_cli_runs_a_torch_policy_in_worker_processes(tmp_path):
+    # The parent runs every policy for one check step before the pool starts; a forked
+    # worker inherited torch's thread pool locked and hung at its first forward pass (the
+    # run never finished), so the workers are spawned.  The timeout only catches the hang.
+    out = tmp_path / "ppo"
+    proc = run_evaluate(
+        "--agents", "VC,PPO", "--seeds", "2", "--episode-seconds", "1", "--no-plots", "--workers", "2",
+        "--out", str(out), timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["agents"]["PPO"]["seeds"] == 2
+
+
 def test_cli_seeds_report_mean_and_std(tmp_path):
     out = tmp_path / "seeds"
     proc = run_evaluate(
