@@ -55,6 +55,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import signal
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -64,6 +65,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from harness.cli import Parser, non_negative_float, positive_int  # noqa: E402  this checkout's harness
+from harness.signals import die_with_parent, run_cli  # noqa: E402
 
 STEPS = 1200
 #: The deterministic references: key -> (catalogue name, behind the wheel-limit guard).
@@ -103,9 +105,15 @@ GUARDED_RUN = {
 FIELDS = ("cost", "violations", "limit_excess", "known_limit_steps", "steps")
 
 
-def _worker_init() -> None:
-    """A pool worker: one OpenMP thread, set before its first heavy import (never in the caller's process)."""
+def _worker_init(parent: int) -> None:
+    """A pool worker: one OpenMP thread, set before its first heavy import (never in the caller's process).
+
+    Ctrl-C is the parent's to handle (it ends the pool), and the worker is killed when the
+    parent ``parent`` ends however it ends: a killed parent left its workers waiting forever.
+    """
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent, signal.SIGKILL)
 
 
 def _episode(job: tuple[str, str, str, str, float, int, bool]) -> dict[str, Any]:
@@ -478,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     keys.append(key(who, digest, label, seed))
     if jobs:
-        with mp.get_context("spawn").Pool(args.workers, initializer=_worker_init) as pool:
+        with mp.get_context("spawn").Pool(args.workers, initializer=_worker_init, initargs=(os.getpid(),)) as pool:
             for i, result in enumerate(pool.imap(_episode, jobs), start=1):
                 episodes[keys[i - 1]] = result
                 if args.cache is not None and (i % 20 == 0 or i == len(jobs)):  # kept if the run is stopped
@@ -506,4 +514,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_cli("robust_policy.py", main)

@@ -9,9 +9,14 @@ whether a usage line came out.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+import pytest
+from cli_signals import HAS_PROC, _stat
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = sorted(
@@ -109,3 +114,34 @@ def test_every_benchmark_refuses_a_bad_number_with_one_line_and_exit_2():
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     failed = {Path(p).name: r for p, r in report.items() if r[0] != 2 or len(r[1]) != 1 or "error:" not in r[1][0]}
     assert not failed, failed
+
+
+ORPHAN_DRIVER = r"""
+import multiprocessing as mp, os, signal, sys
+sys.path.insert(0, sys.argv[1])
+import robust_policy
+pool = mp.get_context("spawn").Pool(2, initializer=robust_policy._worker_init, initargs=(os.getpid(),))
+pool.map(abs, [1, 2])  # both workers have run the initializer
+print(" ".join(str(p.pid) for p in pool._pool), flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+@pytest.mark.skipif(not HAS_PROC, reason="needs /proc")
+def test_robust_policys_workers_end_with_a_killed_parent():
+    # The episode pool's workers outlived a killed (SIGKILL) robust_policy.py, idle forever.
+    proc = subprocess.run(
+        [sys.executable, "-c", ORPHAN_DRIVER, str(ROOT / "benchmarks")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    workers = [int(p) for p in proc.stdout.split()]
+    assert len(workers) == 2
+    deadline = time.monotonic() + 60  # the parent-death signal is immediate; the margin is for a loaded machine
+    while any(_stat(p) is not None for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert all(_stat(p) is None for p in workers), [_stat(p) for p in workers]
