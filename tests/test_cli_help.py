@@ -42,18 +42,18 @@ print(json.dumps(report))
 """
 
 
-def test_every_script_answers_help():
-    assert len(SCRIPTS) >= 10, SCRIPTS
+def drive(driver: str, *args: str) -> dict:
+    """Run a driver in one subprocess (the imports paid once) and return the JSON report it prints last."""
     proc = subprocess.run(
-        [sys.executable, "-c", DRIVER, *map(str, SCRIPTS)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
+        [sys.executable, "-c", driver, *args], cwd=ROOT, capture_output=True, text=True, timeout=300, check=False
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
-    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_every_script_answers_help():
+    assert len(SCRIPTS) >= 10, SCRIPTS
+    report = drive(DRIVER, *map(str, SCRIPTS))
     failed = {Path(p).relative_to(ROOT).as_posix(): r for p, r in report.items() if r != [0, True]}
     assert not failed, failed
 
@@ -102,16 +102,7 @@ print(json.dumps(report))
 def test_every_benchmark_refuses_a_bad_number_with_one_line_and_exit_2():
     assert set(BAD_OPTIONS) <= {p.name for p in (ROOT / "benchmarks").glob("*.py")}
     cases = {str(ROOT / "benchmarks" / name): argv for name, argv in BAD_OPTIONS.items()}
-    proc = subprocess.run(
-        [sys.executable, "-c", BAD_DRIVER, json.dumps(cases)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    report = drive(BAD_DRIVER, json.dumps(cases))
     failed = {Path(p).name: r for p, r in report.items() if r[0] != 2 or len(r[1]) != 1 or "error:" not in r[1][0]}
     assert not failed, failed
 
