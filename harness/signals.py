@@ -261,13 +261,25 @@ class _Worker:
 
 
 def _alive(pid: int) -> bool:
+    """Whether the process ``pid`` runs: not gone, and (where ``/proc`` says) not a zombie.
+
+    A killed process stays a zombie until its own parent reaps it, and a parent that first
+    reads the killed one's output to its end (``subprocess.run(..., capture_output=True)``)
+    reaps it only once every holder of those pipes has ended: an orphaned worker that waited
+    for the zombie to go would keep the pipes, and both would wait forever.
+    """
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:  # alive, someone else's
+        pass
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as stat:
+            text = stat.read()
+    except OSError:  # no /proc (not Linux), or gone meanwhile: kill(0) has answered
         return True
-    return True
+    return text[text.rindex(")") + 2 :][:1] not in ("Z", "X")
 
 
 def _parent_alive(parent: int, direct: bool) -> bool:

@@ -124,6 +124,33 @@ time.sleep(60)
         parent.kill()
 
 
+@needs_proc
+def test_a_watched_parent_killed_and_not_yet_reaped_is_gone():
+    """A zombie parent is a dead one: its reaper may wait for the worker first (pipes it reads to the end)."""
+    parent = subprocess.Popen(["sleep", "60"])
+    script = """
+import sys, time
+from harness import signals
+
+signals.worker_init(int(sys.argv[1]))
+print("ready", flush=True)
+time.sleep(60)
+"""
+    child = subprocess.Popen(
+        [sys.executable, "-c", script, str(parent.pid)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+        os.kill(parent.pid, signal.SIGKILL)  # and not reaped: a zombie until parent.wait() below
+        assert child.wait(timeout=30) == 128 + signal.SIGTERM
+        state = (Path("/proc") / str(parent.pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        assert state == "Z"  # the parent was still there, unreaped, when the worker ended
+    finally:
+        child.kill()
+        parent.kill()
+        parent.wait()
+
+
 # --------------------------------------------------------------------------- evaluate.py
 @needs_proc
 @needs_mpc
