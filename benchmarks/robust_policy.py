@@ -55,6 +55,7 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import signal
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -62,6 +63,9 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from harness.cli import Parser, non_negative_float, positive_int  # noqa: E402  this checkout's harness
+from harness.signals import die_with_parent, run_cli  # noqa: E402
 
 STEPS = 1200
 #: The deterministic references: key -> (catalogue name, behind the wheel-limit guard).
@@ -101,9 +105,15 @@ GUARDED_RUN = {
 FIELDS = ("cost", "violations", "limit_excess", "known_limit_steps", "steps")
 
 
-def _worker_init() -> None:
-    """A pool worker: one OpenMP thread, set before its first heavy import (never in the caller's process)."""
+def _worker_init(parent: int) -> None:
+    """A pool worker: one OpenMP thread, set before its first heavy import (never in the caller's process).
+
+    Ctrl-C is the parent's to handle (it ends the pool), and the worker is killed when the
+    parent ``parent`` ends however it ends: a killed parent left its workers waiting forever.
+    """
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent, signal.SIGKILL)
 
 
 def _episode(job: tuple[str, str, str, str, float, int, bool]) -> dict[str, Any]:
@@ -393,16 +403,16 @@ def rliable_section(
 
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison and print the Markdown report."""
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = Parser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--model", action="append", default=None, help="a policy zip, one training seed; repeat for several"
     )
     parser.add_argument("--name", default="PPO-DR", help="the policy's name in the tables")
     parser.add_argument("--perturbation", default="realistic")
-    parser.add_argument("--scale", type=float, default=1.0)
+    parser.add_argument("--scale", type=non_negative_float, default=1.0)
     parser.add_argument("--paths", default="eight,random")
-    parser.add_argument("--seeds", type=int, default=50)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seeds", type=positive_int, default=50)
+    parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--paper", action="store_true", help="also the paper scenario (path eight)")
     parser.add_argument("--robust", action="store_true", help="also MPC15-robust (the design delay and motor lag)")
     parser.add_argument("--oracle", action="store_true", help="also MPC15-oracle (the episode's true plant)")
@@ -421,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=None, help="JSON file keeping every episode between runs")
     parser.add_argument("--json", type=Path, default=None, help="write the report's numbers to this JSON file")
     parser.add_argument("--rliable", action="store_true", help="also rliable's IQM / median / mean with 95 %% CIs")
-    parser.add_argument("--reps", type=int, default=2000, help="bootstrap replications (--rliable)")
+    parser.add_argument("--reps", type=positive_int, default=2000, help="bootstrap replications (--rliable)")
     parser.add_argument("--figure", type=Path, default=None, help="the performance profiles' PNG (--rliable)")
     args = parser.parse_args(argv)
     if args.seeds < 2:
@@ -476,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
                     )
                     keys.append(key(who, digest, label, seed))
     if jobs:
-        with mp.get_context("spawn").Pool(args.workers, initializer=_worker_init) as pool:
+        with mp.get_context("spawn").Pool(args.workers, initializer=_worker_init, initargs=(os.getpid(),)) as pool:
             for i, result in enumerate(pool.imap(_episode, jobs), start=1):
                 episodes[keys[i - 1]] = result
                 if args.cache is not None and (i % 20 == 0 or i == len(jobs)):  # kept if the run is stopped
@@ -504,4 +514,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_cli("robust_policy.py", main)
