@@ -97,11 +97,7 @@ def test_an_error_without_a_stop_is_not_hidden():
     assert done.returncode == 1 and "ImportError: no module x" in done.stderr
 
 
-@needs_proc
-def test_a_worker_whose_watched_parent_ends_is_sent_sigterm():
-    """The watching thread (where the parent-death signal does not apply: here a parent that is not ours)."""
-    parent = subprocess.Popen(["sleep", "60"])
-    script = """
+WATCHING_WORKER = """
 import sys, time
 from harness import signals
 
@@ -109,11 +105,23 @@ signals.worker_init(int(sys.argv[1]))
 print("ready", flush=True)
 time.sleep(60)
 """
+
+
+def watching_worker(parent: subprocess.Popen) -> subprocess.Popen:
+    """A pool worker set up (``worker_init``) to watch ``parent``, which is not its own parent, once it is ready."""
     child = subprocess.Popen(
-        [sys.executable, "-c", script, str(parent.pid)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", WATCHING_WORKER, str(parent.pid)], cwd=ROOT, stdout=subprocess.PIPE, text=True
     )
+    assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+    return child
+
+
+@needs_proc
+def test_a_worker_whose_watched_parent_ends_is_sent_sigterm():
+    """The watching thread (where the parent-death signal does not apply: here a parent that is not ours)."""
+    parent = subprocess.Popen(["sleep", "60"])
+    child = watching_worker(parent)
     try:
-        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
         parent.kill()
         parent.wait()
         t0 = time.monotonic()
@@ -128,19 +136,8 @@ time.sleep(60)
 def test_a_watched_parent_killed_and_not_yet_reaped_is_gone():
     """A zombie parent is a dead one: its reaper may wait for the worker first (pipes it reads to the end)."""
     parent = subprocess.Popen(["sleep", "60"])
-    script = """
-import sys, time
-from harness import signals
-
-signals.worker_init(int(sys.argv[1]))
-print("ready", flush=True)
-time.sleep(60)
-"""
-    child = subprocess.Popen(
-        [sys.executable, "-c", script, str(parent.pid)], cwd=ROOT, stdout=subprocess.PIPE, text=True
-    )
+    child = watching_worker(parent)
     try:
-        assert child.stdout is not None and child.stdout.readline().strip() == "ready"
         os.kill(parent.pid, signal.SIGKILL)  # and not reaped: a zombie until parent.wait() below
         assert child.wait(timeout=30) == 128 + signal.SIGTERM
         state = (Path("/proc") / str(parent.pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
