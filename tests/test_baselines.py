@@ -229,7 +229,7 @@ def test_the_script_tabulates_the_runs_of_several_results_files_without_training
     for args, message in (
         (["--results", str(ppo)], "--results reads results files for the table only: it needs --no-train"),
         (["--no-train", "--results", str(tmp_path / "none.json")], "results file"),
-        (["--no-train", "--seeds", "0"], "--seeds must be a positive integer, got 0"),
+        (["--no-train", "--seeds", "0"], "argument --seeds: must be a positive integer, got '0'"),
         (
             ["--no-train", "--only-seeds", "1500"],
             "--only-seeds takes the table's rl-zoo3 seeds (1000, 2000, ...), got 1500",

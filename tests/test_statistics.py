@@ -197,7 +197,7 @@ def test_the_report_refuses_bad_input_with_exit_2(tmp_path):
     for args, message in (
         (["--results", str(tmp_path / "none.json")], "--results"),
         (["--results", str(results), "--records", "best"], "--records 'best'; valid choices: raw, guarded"),
-        (["--results", str(results), "--reps", "0"], "--reps must be a positive integer"),
+        (["--results", str(results), "--reps", "0"], "argument --reps: must be a positive integer"),
         (["--results", str(results), "--algos", "a2c"], "--algos a2c: not in"),
         (["--results", str(results), str(tmp_path / "none.json")], "--results: results file"),
     ):
