@@ -236,13 +236,13 @@ class OMRPathFollowVectorEnv(VectorEnv):
                 self._off_path[idx], self._path_end[idx] = off_path, path_end
 
     def _own_outputs(self) -> None:
-        """Copy the arrays last handed out before writing into them (observation, s, feasible speed, episode end).
+        """Copy the arrays last handed out before writing into them (observation, feasible speed, episode end).
 
         The step and reset return these arrays themselves (no copy per step); an observation or
         info already returned must not change when some sub-envs are reset later.
         """
         if self._given:
-            self._obs, self._s, self._u_feasible = self._obs.copy(), self._s.copy(), self._u_feasible.copy()
+            self._obs, self._u_feasible = self._obs.copy(), self._u_feasible.copy()
             self._off_path, self._path_end = self._off_path.copy(), self._path_end.copy()
             self._given = False
 
@@ -294,8 +294,10 @@ class OMRPathFollowVectorEnv(VectorEnv):
             x, y, theta = self._x, self._y, self._theta
         else:
             x, y, theta = self._measured
-        self._given = True  # s and the feasible speed go out as they are (_own_outputs copies before writing)
-        info = state_info(x, y, theta, self._s, self._ev, self._u_feasible, NUMPY)
+        # The feasible speed goes out as it is (_own_outputs copies before writing); s is the
+        # robots' state, which the next step starts from: the caller gets a copy to edit.
+        self._given = True
+        info = state_info(x, y, theta, self._s.copy(), self._ev, self._u_feasible, NUMPY)
         if plant is None:  # the measured keys are the true ones (shared, not copied)
             pose, errors, constant = info["pose"], info["tracking_errors"], self._nominal_truth
         else:

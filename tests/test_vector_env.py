@@ -274,7 +274,7 @@ def _assert_same(before, after, where=""):
 @pytest.mark.parametrize("mode", ["next-step", "same-step"])
 @pytest.mark.parametrize("paths", [None, ["eight", "circle", "eight", "random"]])
 def test_returned_observations_and_infos_do_not_change_when_later_steps_reset_sub_envs(mode, paths):
-    # The env hands out its own arrays (the observation, s, the feasible speed, the episode
+    # The env hands out its own arrays (the observation, the feasible speed, the episode
     # ends) without copying them at every step; a later reset of some sub-envs must not write into them.
     venv = OMRPathFollowVectorEnv(num_envs=4, paths=paths, max_episode_steps=7, autoreset_mode=mode)
     outputs = [venv.reset(seed=5)]
@@ -291,3 +291,20 @@ def test_returned_observations_and_infos_do_not_change_when_later_steps_reset_su
         _assert_same(copy, out, f"call {i}")
     steps = [out for out in outputs if len(out) == 5]
     assert any(out[2].any() or out[3].any() for out in steps)  # sub-envs did end and reset in between
+
+
+def test_writing_into_a_returned_observation_or_info_does_not_move_the_robots():
+    # What the env hands out is the caller's: an in-place edit (a user's normalisation, a
+    # wrapper's offset) must not reach the state the next step starts from.
+    edited, untouched = (OMRPathFollowVectorEnv(num_envs=3, max_episode_steps=50) for _ in range(2))
+    outs = [env.reset(seed=2) for env in (edited, untouched)]
+    actions = np.random.default_rng(1).uniform(0.0, 0.4, size=(20, 3, 1))
+    for a in actions:
+        obs, info = outs[0][0], outs[0][-1]
+        obs += 1.0
+        info["s"] += 1.0
+        info["max_feasible_speed"] *= 0.0
+        outs = [env.step(a) for env in (edited, untouched)]
+        np.testing.assert_array_equal(outs[0][0], outs[1][0])
+        np.testing.assert_array_equal(outs[0][-1]["s"], outs[1][-1]["s"])
+        np.testing.assert_array_equal(outs[0][1], outs[1][1])
