@@ -109,10 +109,17 @@ class Demonstrations:
 
 
 class Expert(Choice):
-    """The expert that labels the samples: MPC with horizon 15 or 3, or the closed-form baseline."""
+    """The expert that labels the samples: MPC with horizon 15 or 3, the oracle MPC, or the closed-form baseline.
+
+    ``ORACLE`` is MPC15-oracle (:class:`agents.oracle.OracleAgent`): MPC15 predicting through
+    each episode's true plant (delay, motor lag, traction, battery limit, geometry), read from
+    ``info["truth"]`` at the episode's first step.  A teacher for training only: the policy
+    cloned from its labels sees the measured observation, never the truth.
+    """
 
     MPC15 = "mpc15"
     MPC3 = "mpc3"
+    ORACLE = "oracle"
     FEASIBLE = "feasible"  # the largest feasible u_R (agents.constant), for quick tests
 
 
@@ -150,6 +157,11 @@ def make_expert(name: str | Expert, env: gym.Env, jit: bool = True) -> Controlle
     expert = Expert.parse(name)
     if expert is Expert.FEASIBLE:
         return FeasibleSpeedAgent.from_env(env)
+    if expert is Expert.ORACLE:
+        from agents.mpc_plant import PlantMPCAgent  # CasADi: only an MPC expert needs it
+        from agents.oracle import OracleAgent
+
+        return OracleAgent(PlantMPCAgent.from_env(env, horizon=15, jit=jit), env)
     from agents.mpc import MPCAgent  # CasADi: only an MPC expert needs it
 
     return MPCAgent.from_env(env, horizon=int(expert.value[3:]), jit=jit)
@@ -180,7 +192,9 @@ class LabellingAgent:
 
     At every step it records the observation, the expert's u_R for it and
     ``info["max_feasible_speed"]``, and applies the driver's u_R (the expert's own when
-    ``driver`` is None).  The expert is asked at every state, also when the learner drives (DAgger), so that its
+    ``driver`` is None); an expert that keeps its own queue of commands in flight (the
+    oracle's :meth:`agents.mpc_plant.PlantMPCAgent.record_sent`) is told the command sent.
+    The expert is asked at every state, also when the learner drives (DAgger), so that its
     warm start follows the visited trajectory.
     """
 
@@ -204,7 +218,13 @@ class LabellingAgent:
         self.observations.append(observation)
         self.labels.append(label)
         self.limits.append(float(info["max_feasible_speed"]))
-        return label if self.driver is None else float(self.driver.act(observation, info))
+        if self.driver is None:
+            return label
+        u = float(self.driver.act(observation, info))
+        record_sent = getattr(self.expert, "record_sent", None)  # an expert that tracks its commands in flight
+        if record_sent is not None:
+            record_sent(u)
+        return u
 
 
 class RewardLog(gym.Wrapper):
@@ -242,6 +262,7 @@ class _Job:
     expert_wrapper: Callable[[Controller, gym.Env], Controller] | None = None
     action_noise: float = 0.0
     design: bool = False
+    error_history: int = 0
 
 
 class NoisyExpert:
@@ -283,7 +304,15 @@ def _worker_setup(initializer: Callable[..., None] | None = None, initargs: tupl
 def _task_env(job: _Job) -> tuple[RewardLog, Controller]:
     """The worker's env and expert for the job's path (built once per path, expert and env)."""
     kwargs = {**job.env_kwargs, **dict(job.task.env_kwargs)}
-    key = (job.task.path, job.expert, job.observation, tuple(sorted(kwargs.items())), job.history, job.design)
+    key = (
+        job.task.path,
+        job.expert,
+        job.observation,
+        tuple(sorted(kwargs.items())),
+        job.history,
+        job.design,
+        job.error_history,
+    )
     if key not in _CACHE:
         observation = "extended" if job.history else job.observation
         spec = job.task.path
@@ -291,8 +320,10 @@ def _task_env(job: _Job) -> tuple[RewardLog, Controller]:
             _PATHS[spec] = spec if spec == "random" else make_env_path(make_path_spec(spec), None, 0)
         path: Any = _PATHS[spec]
         base = gym.make(ENV_ID, path=path, observation=observation, max_episode_steps=10**9, **kwargs)
-        env = RewardLog(CommandHistory(base, job.history, job.design) if job.history else base)
-        expert_key = (spec, job.expert, job.observation, job.history, tuple(sorted(job.env_kwargs.items())))
+        env = RewardLog(CommandHistory(base, job.history, job.design, job.error_history) if job.history else base)
+        # The oracle reads its env's plant (delay, motor lag): one per perturbation, not shared.
+        plant_key = tuple(sorted(kwargs.items())) if job.expert is Expert.ORACLE else ()
+        expert_key = (spec, job.expert, job.observation, job.history, tuple(sorted(job.env_kwargs.items())), plant_key)
         if expert_key not in _EXPERTS:
             # A random curve is new at every reset: compiling its model would cost more than
             # the episode, so its MPC runs in CasADi's virtual machine.
@@ -378,6 +409,7 @@ def collect(
     expert_wrapper: Callable[[Controller, gym.Env], Controller] | None = None,
     action_noise: float = 0.0,
     design: bool = False,
+    error_history: int = 0,
 ) -> Demonstrations:
     """Roll out ``tasks`` in ``workers`` processes and return the expert-labelled samples.
 
@@ -400,6 +432,8 @@ def collect(
             (:class:`omr_gym.history.CommandHistory`; ``observation`` is then ignored).
         design: with ``history``, the observation also holds the plant's design constants
             (``CommandHistory(..., design=True)``).
+        error_history: with ``history``, the observation also holds the measured errors of the
+            last K sampling instants (``CommandHistory(..., error_history=K)``).
         expert_wrapper: a picklable ``(expert, env) -> labeller`` applied to the expert in each
             worker (the training harness's delay-compensated expert); None: the expert itself.
         action_noise: sigma in m/s of Gaussian noise on the expert's u_R when it drives
@@ -422,6 +456,7 @@ def collect(
             expert_wrapper,
             action_noise,
             design,
+            error_history,
         )
         for t in tasks
     ]

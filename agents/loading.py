@@ -28,7 +28,7 @@ from agents.mlp import Layer, ppo_layers, ppo_reference, sac_layers, squashed_re
 from agents.model_files import METADATA_NAME, read_zip
 from omr_gym import ENV_ID
 from omr_gym.config import PAPER, Observation, make_config
-from omr_gym.history import DESIGN_SIZE
+from omr_gym.history import DESIGN_SIZE, ERROR_SIZE, check_error_history
 from omr_gym.observation import observation_space
 from omr_gym.perturbation import MAX_DELAY_STEPS
 from omr_gym.validation import boolean, is_number, positive_float
@@ -46,6 +46,7 @@ __all__ = [
     "algorithm_of_model",
     "check_model_spaces",
     "design_flag",
+    "error_history_of",
     "history_length",
     "history_spec",
     "inspect_zip",
@@ -263,20 +264,38 @@ def observation_variant(value: Any) -> str:
     return Observation.parse(value).value
 
 
-def history_length(size: int, design: bool) -> int:
-    """D of an ``"extended+history"`` policy observing ``size`` values (with or without the design constants).
+def _commands_in(size: int, design: bool, error_history: int) -> int:
+    """The commands of ``size`` observation values besides the extended ones, the K past errors and the constants."""
+    return size - _EXTENDED_SIZE - ERROR_SIZE * error_history - (DESIGN_SIZE if design else 0)
+
+
+def history_length(size: int, design: bool, error_history: int = 0) -> int:
+    """D of an ``"extended+history"`` policy observing ``size`` values (design constants, K past errors).
 
     Raises:
         ValueError: D outside 1 to ``MAX_DELAY_STEPS``.
     """
-    length = size - _EXTENDED_SIZE - (DESIGN_SIZE if design else 0)
+    length = _commands_in(size, design, error_history)
     if not 1 <= length <= MAX_DELAY_STEPS:
-        extra = f" and the {DESIGN_SIZE} design constants" if design else ""
+        extra = f", the errors of {error_history} past instants" if error_history else ""
+        extra += f" and the {DESIGN_SIZE} design constants" if design else ""
         raise ValueError(
             f"an 'extended+history' policy observes the 10 extended values, 1 to {MAX_DELAY_STEPS} commands{extra}; "
             f"its observation space has {size} values"
         )
     return length
+
+
+def error_history_of(metadata: Mapping[str, Any] | None, variant: str) -> int:
+    """The metadata's ``error_history`` K, the past instants whose errors the policy observes (0 if absent).
+
+    Raises:
+        ValueError: Not a whole number in 0 to 20, or recorded for a variant without the history.
+    """
+    k = check_error_history((metadata or {}).get("error_history", 0), "the metadata's error_history")
+    if k and variant != HISTORY:
+        raise ValueError(f"the metadata records error_history for an observation={variant!r} policy")
+    return k
 
 
 def design_flag(metadata: Mapping[str, Any] | None, variant: str) -> bool:
@@ -361,7 +380,8 @@ def model_stamp(model: Any, metadata: Mapping[str, Any], observation: str) -> di
         stamp["action_scale"] = "unit"
     if observation == HISTORY:
         design = design_flag(metadata, observation)
-        stamp["history_length"] = history_length(observation_size(model.observation_space), design)
+        errors = error_history_of(metadata, observation)
+        stamp["history_length"] = history_length(observation_size(model.observation_space), design, errors)
     for key, value in stamp.items():
         if key in metadata and metadata[key] != value:
             raise ValueError(f"save_policy records {key}={value!r} from the model; got {key}={metadata[key]!r}")
@@ -409,14 +429,15 @@ class UnrecordedDesignError(ValueError):
 def _check_history_metadata(metadata: Mapping[str, Any], variant: str, size: int) -> None:
     """The metadata's ``history_length`` (if any) is the one the policy's observation space has."""
     design = design_flag(metadata, variant)
+    errors = error_history_of(metadata, variant)
     recorded = metadata.get("history_length")
     if recorded is None:
         return
     if variant != HISTORY:
         raise ValueError(f"the metadata records history_length={recorded!r} for an observation={variant!r} policy")
-    length = size - _EXTENDED_SIZE - (DESIGN_SIZE if design else 0)
+    length = _commands_in(size, design, errors)
     if not is_number(recorded) or recorded != length:
-        other = size - _EXTENDED_SIZE - (0 if design else DESIGN_SIZE)
+        other = _commands_in(size, not design, errors)
         hint = (
             f" with the {DESIGN_SIZE} design constants; without them it would be {other}"
             if design
@@ -497,8 +518,8 @@ def inspect_zip(
     return ZipCheck(algorithm, variant, use_guard, metadata, limit, size)
 
 
-def history_spec(zip_path: str | Path, observation: Any = None, design_context: Any = None) -> tuple[int, bool]:
-    """D and the design flag of a zip's policy, read as :meth:`agents.policy.PolicyAgent.load` reads them.
+def history_spec(zip_path: str | Path, observation: Any = None, design_context: Any = None) -> tuple[int, bool, int]:
+    """D, the design flag and K of a zip's policy, read as :meth:`agents.policy.PolicyAgent.load` reads them.
 
     Nothing is built (no torch model): a harness can make the env before loading the agent.
 
@@ -509,7 +530,7 @@ def history_spec(zip_path: str | Path, observation: Any = None, design_context: 
             for the metadata's.
 
     Returns:
-        ``(history_length, design_context)``; ``(0, False)`` for the other variants.
+        ``(history_length, design_context, error_history)``; ``(0, False, 0)`` for the other variants.
 
     Raises:
         ValueError: What :meth:`agents.policy.PolicyAgent.load` would refuse, naming the zip.
@@ -520,6 +541,7 @@ def history_spec(zip_path: str | Path, observation: Any = None, design_context: 
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from e
     if checked.observation != HISTORY:
-        return 0, False
+        return 0, False, 0
     design = design_flag(checked.metadata, checked.observation)
-    return history_length(checked.size, design), design
+    errors = error_history_of(checked.metadata, checked.observation)
+    return history_length(checked.size, design, errors), design, errors

@@ -257,6 +257,7 @@ class PlantMPCAgent(MPCAgent):
         super().reset()
         self._queue = deque([0.0] * self._plant.delay_steps)  # the robot starts at rest
         self._motor = (0.0, 0.0, 0.0)
+        self._before: tuple[np.ndarray, tuple[float, float, float], tuple[float, ...]] | None = None
 
     def _use_path(self, path) -> MPCSolver:
         structure = self._structure
@@ -358,8 +359,25 @@ class PlantMPCAgent(MPCAgent):
         self._steps += 1
         sol = self._timed_solve(model, self._parameters(state, structure), safe, floor)
         u = float(guard_speed(self._accept(sol, safe, floor, u_max), u_feasible, MATH))
+        self._before = (state, self._motor, tuple(self._queue))
         self._after_sending(state, u, structure)
         return u
+
+    def record_sent(self, u: float) -> None:
+        """The robot was sent ``u`` (m/s) at this step instead of the agent's own choice.
+
+        For an agent that labels while another drives (DAgger's learner, a noisy
+        demonstration): the queue of commands in flight and the motor estimate are tracked
+        again from the command really sent, so that the next steps plan from the commands
+        really in flight.  Call it after :meth:`act`, before the next one; without a delay
+        and a lag (the nominal model) there is nothing to track.
+        """
+        before, self._before = self._before, None
+        if self._structure is None or before is None:
+            return
+        state, motor, queue = before
+        self._motor, self._queue = motor, deque(queue)
+        self._after_sending(state, float(u), self._structure)
 
     def predict(self, pose, s: float, u_sequence) -> dict[str, np.ndarray]:
         """The model's prediction from (pose, s) with the current queue and motor estimate.

@@ -74,6 +74,7 @@ from agents.loading import (
     algorithm_of_model,
     check_model_spaces,
     design_flag,
+    error_history_of,
     history_length,
     history_spec,
     inspect_zip,
@@ -212,7 +213,10 @@ class PolicyAgent:
         self.action_scale = action_scale_of(model.action_space, self.u_max)
         self._n_obs = observation_size(model.observation_space)
         self.design_context = design_flag(self.metadata, self.observation)
-        self.history_length = history_length(self._n_obs, self.design_context) if self.observation == HISTORY else 0
+        self.error_history = error_history_of(self.metadata, self.observation)
+        self.history_length = (
+            history_length(self._n_obs, self.design_context, self.error_history) if self.observation == HISTORY else 0
+        )
         self.guard = boolean("guard", guard)
         self.model = model
         self._squashed = algorithm.squashed
@@ -307,7 +311,7 @@ class PolicyAgent:
         """
         if self.observation != HISTORY:
             return env
-        return CommandHistory(env, self.history_length, self.design_context)
+        return CommandHistory(env, self.history_length, self.design_context, self.error_history)
 
     def make_env(self, **kwargs: Any) -> Any:
         """``gym.make(ENV_ID, observation=agent.env_observation, **kwargs)`` through :meth:`wrap_env`.
@@ -369,6 +373,11 @@ class PolicyAgent:
                     raise ValueError(
                         f"the env's CommandHistory has design={inner.design}; the policy takes "
                         f"design={self.design_context}: build the env with agent.make_env(...)"
+                    )
+                if inner.error_history != self.error_history:
+                    raise ValueError(
+                        f"the env's CommandHistory holds the errors of {inner.error_history} past instants; the "
+                        f"policy takes {self.error_history}: build the env with agent.make_env(...)"
                     )
                 if inner.length != self.history_length:
                     raise ValueError(

@@ -226,11 +226,11 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
         observation: the observation variant the agent expects; ``"extended+history"`` (a
             policy's zip records its history length D): the extended observation behind
             :class:`omr_gym.history.CommandHistory` (the last D commands sent, and the
-            plant's design constants if the zip records ``design_context``), whatever the
-            env's delay up to D.
+            past errors and the plant's design constants if the zip records
+            ``error_history`` and ``design_context``), whatever the env's delay up to D.
         **env_kwargs: more env arguments (``perturbation``, ``perturbation_scale``, ...).
     """
-    history, design = _history_of(spec) if observation == HISTORY else (0, False)
+    history, design, errors = _history_of(spec) if observation == HISTORY else (0, False, 0)
     env = gym.make(
         ENV_ID,
         path=path,
@@ -243,7 +243,7 @@ def make_env(spec: AgentSpec, path: Any, steps: int, observation: str = "errors"
     if history:
         from omr_gym.history import CommandHistory
 
-        env = CommandHistory(env, history, design)
+        env = CommandHistory(env, history, design, errors)
     return env
 
 
@@ -256,8 +256,8 @@ def _zip_reading(spec: AgentSpec) -> dict[str, Any]:
     return {"observation": spec.observation, "design_context": False if spec.observation == HISTORY else None}
 
 
-def _history_of(spec: AgentSpec) -> tuple[int, bool]:
-    """D and the design flag of an ``"extended+history"`` policy's zip (:func:`agents.policy.history_spec`)."""
+def _history_of(spec: AgentSpec) -> tuple[int, bool, int]:
+    """D, the design flag and K of an ``"extended+history"`` policy's zip (:func:`agents.policy.history_spec`)."""
     from agents.loading import history_spec  # SB3 and torch: imported only when a policy runs
 
     if spec.model is None:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvStepReturn, VecEnvWrapper
 
-from omr_gym.history import DESIGN_SIZE, append_history, history_space
+from omr_gym.history import HistoryBuffer, history_space
 from omr_gym.sb3 import vec_indices
 
 __all__ = ["ConcatVecEnv", "VecCommandHistory"]
@@ -123,7 +123,8 @@ class VecCommandHistory(VecEnvWrapper):
 
     The commands are the actions clipped to [0, u_max], what the env takes (u_R in m/s); a
     sub-env's history is zeros at its reset (the robot at rest), also after an autoreset,
-    whose ``terminal_observation`` gets the finished episode's history.
+    whose ``terminal_observation`` gets the finished episode's history.  The histories are
+    an :class:`omr_gym.history.HistoryBuffer`, as in :class:`~omr_gym.history.CommandHistory`.
 
     Args:
         venv: the SB3 ``VecEnv`` of ``observation="extended"`` sub-envs (physical actions).
@@ -131,37 +132,35 @@ class VecCommandHistory(VecEnvWrapper):
         u_max: the action bound, m/s.
         design: None, or the sub-envs' design constants, shape (N, 3)
             (:func:`omr_gym.history.design_values` of each sub-env's configuration), appended
-            after the commands as :class:`~omr_gym.history.CommandHistory` does with ``design=True``.
+            as :class:`~omr_gym.history.CommandHistory` does with ``design=True``.
+        error_history: K, the past sampling instants whose measured errors follow the
+            commands (``CommandHistory(..., error_history=K)``).
     """
 
-    def __init__(self, venv: VecEnv, length: int, u_max: float, design: np.ndarray | None = None) -> None:
-        space = history_space(venv.observation_space, length, u_max, design is not None)  # type: ignore[arg-type]
+    def __init__(
+        self, venv: VecEnv, length: int, u_max: float, design: np.ndarray | None = None, error_history: int = 0
+    ) -> None:
+        space = history_space(venv.observation_space, length, u_max, design is not None, error_history)  # type: ignore[arg-type]
         super().__init__(venv, observation_space=space)
         self.length, self.u_max = int(length), float(u_max)
-        self._sent = np.zeros((venv.num_envs, self.length))
-        self._design = None if design is None else np.asarray(design, np.float32)
-        if self._design is not None and self._design.shape != (venv.num_envs, DESIGN_SIZE):
-            raise ValueError(
-                f"VecCommandHistory's design must have shape ({venv.num_envs}, {DESIGN_SIZE}), got {self._design.shape}"
-            )
+        self._buffer = HistoryBuffer(venv.num_envs, self.length, self.u_max, design, error_history)
 
     def reset(self) -> np.ndarray:
         """Reset the env; nothing sent yet."""
-        obs = np.asarray(self.venv.reset())
-        self._sent = np.zeros((self.num_envs, self.length))
-        return append_history(obs, self._sent, self._design)
+        return self._buffer.start(np.asarray(self.venv.reset()))
 
     def step_async(self, actions: np.ndarray) -> None:
         """Record the commands and pass the actions on."""
-        u = np.clip(np.asarray(actions, dtype=float).reshape(self.num_envs, -1)[:, 0], 0.0, self.u_max)
-        self._sent = np.concatenate([self._sent[:, 1:], u[:, None]], axis=1)
+        self._buffer.send(np.asarray(actions, dtype=float).reshape(self.num_envs, -1)[:, 0])
         self.venv.step_async(actions)
 
     def step_wait(self) -> VecEnvStepReturn:
         """Step the env and append the histories."""
         obs, rewards, dones, infos = self.venv.step_wait()
+        obs = np.asarray(obs)
         for i in map(int, np.flatnonzero(dones)):
-            design = None if self._design is None else self._design[i]
-            infos[i]["terminal_observation"] = append_history(infos[i]["terminal_observation"], self._sent[i], design)
-        self._sent[dones] = 0.0
-        return append_history(np.asarray(obs), self._sent, self._design), rewards, dones, infos
+            infos[i]["terminal_observation"] = self._buffer.extend(infos[i]["terminal_observation"], row=i)
+        extended = self._buffer.observe(obs)
+        if dones.any():
+            extended = self._buffer.start(obs, rows=dones)
+        return extended, rewards, dones, infos

@@ -68,7 +68,6 @@ from harness.policy_eval import mpc_reference, paper_episode, paper_line
 from harness.train_options import Activation, OptionsError, TrainOptions, path_counts
 from harness.validation_set import validation_cost
 from omr_gym import ENV_ID
-from omr_gym.config import Observation
 from omr_gym.history import design_values
 from omr_gym.sb3 import SB3VecEnv, SB3WheelLimitGuard
 from omr_gym.vector_env import OMRPathFollowVectorEnv
@@ -102,11 +101,6 @@ def scale_of(options: TrainOptions, k: int) -> float:
     return options.perturbation_scales[k % len(options.perturbation_scales)]
 
 
-def history_of(options: TrainOptions) -> int:
-    """D, the commands sent every env appends to its observation (0: the env's own observation)."""
-    return options.history_length() if options.observation is Observation.EXTENDED_HISTORY else 0
-
-
 def tasks(options: TrainOptions, episodes: int, seed0: int) -> list[Task]:
     """``episodes`` tasks of ``bc_steps`` steps on the path distribution, seeds from ``seed0``."""
     specs = path_counts(options.paths, episodes)
@@ -136,7 +130,7 @@ def make_vec_env(options: TrainOptions) -> VecEnv:
     :class:`~harness.dr_env.VecCommandHistory` with the history observation.
     """
     specs = path_counts(options.paths, options.num_envs)
-    history = history_of(options)
+    history = options.observed_history()
     observation = "extended" if history else options.observation.value
     groups: dict[float, list[int]] = {}
     for i in range(options.num_envs):
@@ -157,7 +151,7 @@ def make_vec_env(options: TrainOptions) -> VecEnv:
     if history:
         configs = env.get_attr("config")
         design = np.stack([design_values(c) for c in configs]) if options.design_context else None
-        env = VecCommandHistory(env, history, configs[0].u_max, design)
+        env = VecCommandHistory(env, history, configs[0].u_max, design, options.error_history)
     return env
 
 
@@ -188,8 +182,11 @@ def make_ppo(options: TrainOptions, env: VecEnv, run_dir: Path) -> PPO:
 
 
 def policy_metadata(options: TrainOptions) -> dict[str, Any]:
-    """What the saved models record of the observation beyond its variant (the design constants)."""
-    return {"design_context": True} if options.design_context else {}
+    """What the saved models record of the observation beyond its variant (design constants, error history)."""
+    record: dict[str, Any] = {"design_context": True} if options.design_context else {}
+    if options.error_history:
+        record["error_history"] = options.error_history
+    return record
 
 
 def policy_agent(model: BaseAlgorithm, options: TrainOptions, guard: bool | None = None) -> PolicyAgent:
@@ -291,10 +288,11 @@ def _collect(options: TrainOptions, jobs: list[Task], learner: PPO | None = None
         gamma=options.gamma,
         env_kwargs={"wheel_penalty": options.wheel_penalty},
         pool=pool,
-        history=history_of(options),
+        history=options.observed_history(),
         expert_wrapper=delay_compensated if options.expert_lookahead else None,
         action_noise=options.demo_noise if learner is None else 0.0,
         design=options.design_context,
+        error_history=options.error_history,
     )
 
 
@@ -339,7 +337,7 @@ def train_ppo(
         ),
         progress,
     ]
-    if options.validation_episodes > 0 and not options.randomised and not history_of(options):
+    if options.validation_episodes > 0:
         callbacks.insert(
             1,
             SelectOnValidation(

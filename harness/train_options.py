@@ -30,6 +30,7 @@ import numpy as np
 from agents.bc import Expert
 from omr_gym.choices import Choice
 from omr_gym.config import Observation
+from omr_gym.history import check_error_history
 from omr_gym.perturbation import PRESETS, PerturbationPreset
 from omr_gym.validation import (
     boolean,
@@ -271,7 +272,9 @@ class TrainOptions:
     expert: Expert = field(
         default=Expert.MPC15,
         metadata=_doc(
-            "expert for BC and DAgger: mpc15, mpc3 or feasible (closed-form baseline, for tests)", _choice(Expert)
+            "expert for BC and DAgger: mpc15, mpc3, oracle (MPC15 handed each episode's true plant: a teacher "
+            "on a perturbed robot, training-time only) or feasible (closed-form baseline, for tests)",
+            _choice(Expert),
         ),
     )
     expert_lookahead: bool = field(
@@ -289,6 +292,15 @@ class TrainOptions:
             "constant, battery sag range: omr_gym.history.design_values), what the robust MPC plans with, so one "
             "policy can tell the nominal robot from a perturbed one",
             boolean,
+        ),
+    )
+    error_history: int = field(
+        default=0,
+        metadata=_doc(
+            "with extended+history: the policy also observes the measured errors (x_e, y_e, theta_e) of the last K "
+            "sampling instants (omr_gym.history.CommandHistory's error_history), the memory that shows how the robot "
+            "answered its commands (0: none; at most 20)",
+            lambda name, value: check_error_history(value, name),
         ),
     )
     demo_noise: float = field(
@@ -438,11 +450,22 @@ class TrainOptions:
             raise OptionsError(
                 "ppo_guard", "ppo_guard: the guard inside PPO's env would change the commands the history records"
             )
+        if self.expert is Expert.ORACLE and self.expert_lookahead:
+            raise OptionsError(
+                "expert_lookahead",
+                "expert_lookahead: the oracle MPC predicts through the delay itself; drop --expert-lookahead",
+            )
         if self.design_context and self.observation is not Observation.EXTENDED_HISTORY:
             raise OptionsError(
                 "design_context",
                 f"design_context: the design constants follow the command history; pass --observation "
                 f"extended+history (got {self.observation.value})",
+            )
+        if self.error_history and self.observation is not Observation.EXTENDED_HISTORY:
+            raise OptionsError(
+                "error_history",
+                f"error_history: the past errors follow the command history; pass --observation extended+history "
+                f"(got {self.observation.value})",
             )
         if self.design_context and self.perturbation is PerturbationPreset.NOMINAL:
             raise OptionsError(
@@ -470,6 +493,10 @@ class TrainOptions:
     def history_length(self) -> int:
         """D, the commands sent an ``"extended+history"`` policy observes: the largest delay, at least 1."""
         return max(1, *self.delays())
+
+    def observed_history(self) -> int:
+        """D, the commands sent every env appends to its observation (0: the env's own observation)."""
+        return self.history_length() if self.observation is Observation.EXTENDED_HISTORY else 0
 
     def env_kwargs(self, scale: float) -> dict[str, Any]:
         """The perturbation keyword arguments of an env at ``scale`` (none in the nominal setting)."""

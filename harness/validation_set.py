@@ -2,7 +2,9 @@
 
 :func:`validation_cost` drives a policy's raw network (no guard, clip saturation, the
 evaluation env's ``wheel_penalty`` 0) for ``steps`` steps from ``episodes`` starts in one
-batched env and returns the mean episode cost and the saturated steps.  The starts are
+batched env and returns the mean episode cost and the saturated steps; under domain
+randomisation the starts are spread round-robin over the perturbation scales (one batched
+env per scale) and the policy acts behind its wheel-limit guard, as it ships.  The starts are
 seeded ``VALIDATION_SEED + k`` (400000 up: above the evaluation seeds 0..19, the
 demonstrations' 100000 up, DAgger's 200000 up and PPO's 300000 up); sub-env k runs on
 path ``path_counts(paths, episodes)[k]``.  A share ``far_share`` of them (every
@@ -25,6 +27,7 @@ import numpy as np
 from agents.bc import make_path_spec
 from agents.mlp import forward, numpy_mlp
 from harness.train_options import TrainOptions, path_counts
+from omr_gym.history import HistoryBuffer, design_values
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
 __all__ = ["VALIDATION_SEED", "validation_cost"]
@@ -42,50 +45,90 @@ def _far_indices(episodes: int, far_share: float) -> np.ndarray:
 def validation_cost(
     policy: Any, options: TrainOptions, episodes: int, far_share: float, steps: int = 1200
 ) -> dict[str, Any]:
-    """Mean episode cost and saturated steps of ``policy``'s raw network on the validation starts.
+    """Mean episode cost and saturated steps of ``policy`` on the validation starts.
+
+    The raw network (no guard) on the paper's robot.  Under domain randomisation
+    (``options.randomised``) start k runs at ``perturbation_scales[k % len(scales)]`` (one
+    batched env per scale, as PPO's training env), and the policy acts as it ships: behind
+    the wheel-limit guard ``min(u_R, info["max_feasible_speed"])`` when ``options.guard``.
+    With the history observation the envs observe the extended values, the last D commands
+    sent, the past errors and the design constants the options ask for
+    (:class:`omr_gym.history.HistoryBuffer`, as :class:`harness.dr_env.VecCommandHistory`).
 
     Args:
         policy: an SB3 ``ActorCriticPolicy`` (``model.policy``) with the options' observation.
-        options: the run's options (path mixture, observation, perturbation of scale 1).
+        options: the run's options (path mixture, observation, perturbation and its scales, guard).
         episodes: validation starts.
         far_share: share of far starts.
         steps: steps per episode.
 
     Returns:
-        ``cost`` (mean episode cost), ``saturated`` (steps over all episodes), ``episodes``.
+        ``cost`` (mean episode cost), ``saturated`` (steps over all episodes; the nominal
+        limit's, ``info["saturated"]``), ``episodes``; under domain randomisation also
+        ``cost_by_scale`` (the mean episode cost at each scale, in ``perturbation_scales`` order).
     """
     specs = path_counts(options.paths, episodes)
-    observation = "extended" if options.observation.value == "extended+history" else options.observation.value
-    venv = OMRPathFollowVectorEnv(
-        num_envs=episodes,
-        paths=[make_path_spec(s) for s in specs],
-        observation=observation,
-        saturation="clip",
-        max_episode_steps=steps,
-    )
-    obs, info = venv.reset(seed=[VALIDATION_SEED + k for k in range(episodes)])
+    history = options.observed_history()
+    observation = "extended" if history else options.observation.value
+    guard = options.guard and options.randomised
+    far = set(_far_indices(episodes, far_share).tolist())
     rng = np.random.default_rng(VALIDATION_SEED)
-    for k in _far_indices(episodes, far_share):
-        x, y, theta = (float(v) for v in info["pose"][k])
-        distance, direction = rng.uniform(0.5, 1.0), rng.uniform(-math.pi, math.pi)
-        pose = (
-            x + distance * math.cos(direction),
-            y + distance * math.sin(direction),
-            theta + rng.uniform(-1, 1) * math.pi / 4,
-        )
-        mask = np.zeros(episodes, dtype=bool)
-        mask[k] = True
-        obs, _ = venv.reset(options={"reset_mask": mask, "pose": pose, "s": float(info["s"][k])})
     layers = numpy_mlp(policy)
+    scales = options.perturbation_scales
     cost = np.zeros(episodes)
     saturated = 0
-    running = np.ones(episodes, dtype=bool)
-    for _ in range(steps):
-        u = np.clip(forward(layers, obs.astype(np.float64))[:, 0], 0.0, venv.config.u_max)
-        obs, reward, terminated, truncated, info = venv.step(u)
-        cost[running] -= reward[running]
-        saturated += int(np.sum(np.asarray(info["saturated"], dtype=bool) & running))
-        running &= ~(terminated | truncated)
-        if not running.any():
+    for j, scale in enumerate(scales):
+        idx = list(range(j, episodes, len(scales))) if options.randomised else list(range(episodes))
+        if not idx:
+            continue
+        venv = OMRPathFollowVectorEnv(
+            num_envs=len(idx),
+            paths=[make_path_spec(specs[k]) for k in idx],
+            observation=observation,
+            saturation="clip",
+            max_episode_steps=steps,
+            **options.env_kwargs(scale),
+        )
+        obs, info = venv.reset(seed=[VALIDATION_SEED + k for k in idx])
+        limit = np.array(info["max_feasible_speed"], dtype=float)
+        for local, k in enumerate(idx):
+            if k not in far:
+                continue
+            x, y, theta = (float(v) for v in info["pose"][local])
+            distance, direction = rng.uniform(0.5, 1.0), rng.uniform(-math.pi, math.pi)
+            pose = (
+                x + distance * math.cos(direction),
+                y + distance * math.sin(direction),
+                theta + rng.uniform(-1, 1) * math.pi / 4,
+            )
+            mask = np.zeros(len(idx), dtype=bool)
+            mask[local] = True
+            obs, moved = venv.reset(options={"reset_mask": mask, "pose": pose, "s": float(info["s"][local])})
+            limit[local] = float(moved["max_feasible_speed"][local])
+        if history:
+            design = np.tile(design_values(venv.config), (len(idx), 1)) if options.design_context else None
+            buffer = HistoryBuffer(len(idx), history, venv.config.u_max, design, options.error_history)
+            obs = buffer.start(obs)
+        part = np.zeros(len(idx))
+        running = np.ones(len(idx), dtype=bool)
+        for _ in range(steps):
+            u = np.clip(forward(layers, obs.astype(np.float64))[:, 0], 0.0, venv.config.u_max)
+            if guard:
+                u = np.minimum(u, limit)
+            obs, reward, terminated, truncated, info = venv.step(u)
+            if history:
+                buffer.send(u)
+                obs = buffer.observe(obs)
+            limit = np.asarray(info["max_feasible_speed"], dtype=float)
+            part[running] -= reward[running]
+            saturated += int(np.sum(np.asarray(info["saturated"], dtype=bool) & running))
+            running &= ~(terminated | truncated)
+            if not running.any():
+                break
+        cost[idx] = part
+        if not options.randomised:
             break
-    return {"cost": float(cost.mean()), "saturated": saturated, "episodes": episodes}
+    out: dict[str, Any] = {"cost": float(cost.mean()), "saturated": saturated, "episodes": episodes}
+    if options.randomised:
+        out["cost_by_scale"] = [float(cost[j :: len(scales)].mean()) for j in range(min(len(scales), episodes))]
+    return out

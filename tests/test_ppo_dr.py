@@ -190,7 +190,7 @@ def test_a_plain_zip_whose_size_fits_both_readings_must_say_which(design_zip, tm
     agent = PolicyAgent.load(plain, observation="extended+history", design_context=True)
     assert (agent.history_length, agent.design_context) == (1, True)
     assert PolicyAgent.load(plain, observation="extended+history", design_context=False).history_length == 4
-    assert history_spec(design_zip) == (1, True)
+    assert history_spec(design_zip) == (1, True, 0)
     no_length = tmp_path / "ppo_dr_omr.zip"  # evaluate.py reads the zip as PolicyAgent.load does
     no_length.write_bytes(design_zip.read_bytes())
     write_metadata(no_length, {k: v for k, v in read_metadata(design_zip).items() if k != "history_length"})
@@ -387,3 +387,176 @@ def test_dart_noise_drives_off_the_labels_but_keeps_them_the_expert_s():
     np.testing.assert_allclose(clean.observations[1:, 10], clean.actions[:-1], atol=1e-6)  # without noise it is
     # the labels are the expert's at the states visited: the largest feasible u_R (capped)
     np.testing.assert_allclose(noisy.actions, np.minimum(noisy.limits, noisy.actions.max()), rtol=1e-5)
+
+
+def test_the_oracle_teacher_tracks_the_commands_really_sent_when_another_agent_drives():
+    from agents.bc import LabellingAgent, NoisyExpert, make_expert
+
+    env = gym.make(ENV_ID, path="circle", perturbation="harsh", max_episode_steps=60)  # 2 steps of delay, a lag
+    oracle = make_expert("oracle", env)
+    labeller = LabellingAgent(oracle)
+    labeller.driver = NoisyExpert(labeller, 0.05, seed=3, u_max=0.4)
+    obs, info = env.reset(seed=2)
+    labeller.reset()
+    for _ in range(30):
+        u = labeller.act(obs, info)
+        assert u != labeller.labels[-1]  # the noisy driver, not the label, is sent
+        obs, _, terminated, _, info = env.step(np.array([u]))
+        assert not terminated
+        # the oracle's queue is the env's own commands in flight, not its own labels
+        np.testing.assert_allclose(oracle.in_flight, env.unwrapped._plant.in_flight[0], rtol=1e-6)
+    # and its motor estimate follows the motors the commands really sent drive
+    np.testing.assert_allclose(oracle.motor_estimate, info["truth"]["wheel_speeds_motor"], atol=5e-3)
+
+
+def test_the_oracle_teacher_is_refused_with_the_lookahead_and_named_in_the_options():
+    with pytest.raises(OptionsError, match="expert_lookahead: the oracle MPC predicts through the delay"):
+        TrainOptions(expert="oracle", expert_lookahead=True)
+    assert TrainOptions(expert="oracle").expert.value == "oracle"
+    assert "oracle" in TrainOptions.help_of("expert")
+
+
+def test_validation_under_domain_randomisation_is_the_guarded_policy_s_cost_per_scale():
+    import torch
+    from stable_baselines3 import PPO
+
+    from agents.mlp import forward, numpy_mlp
+    from harness.validation_set import VALIDATION_SEED, validation_cost
+    from omr_gym.rollout import rollout
+
+    scales = (0.0, 1.0)
+    options = TrainOptions(
+        paths="circle",
+        perturbation="realistic",
+        perturbation_scales=scales,
+        observation="extended+history",
+        design_context=True,
+        progress=False,
+    )
+    env = CommandHistory(gym.make(ENV_ID, observation="extended", perturbation="realistic"), 1, design=True)
+    model = PPO("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
+    with torch.no_grad():
+        model.policy.action_net.bias.fill_(0.35)  # drives near the limit: the guard has work to do
+    layers = numpy_mlp(model.policy)
+    score = validation_cost(model.policy, options, episodes=4, far_share=0.0, steps=80)
+    assert score["episodes"] == 4 and len(score["cost_by_scale"]) == 2
+
+    class Guarded:  # the network's u_R, clipped, behind min(u_R, info["max_feasible_speed"])
+        def reset(self):
+            pass
+
+        def act(self, obs, info):
+            u = float(np.clip(forward(layers, np.asarray(obs, dtype=np.float64))[0], 0.0, 0.4))
+            return min(u, float(info["max_feasible_speed"]))
+
+    costs = []
+    for k in range(4):  # start k at scale scales[k % 2], from seed VALIDATION_SEED + k, as one env
+        base = gym.make(
+            ENV_ID,
+            path="circle",
+            observation="extended",
+            saturation="clip",
+            max_episode_steps=80,
+            perturbation="realistic",
+            perturbation_scale=scales[k % 2],
+        )
+        costs.append(rollout(CommandHistory(base, 1, design=True), Guarded(), seed=VALIDATION_SEED + k).cost)
+    assert score["cost_by_scale"] == pytest.approx([np.mean(costs[0::2]), np.mean(costs[1::2])], rel=1e-5)
+    assert score["cost"] == pytest.approx(np.mean(costs), rel=1e-5)
+
+
+# ------------------------------------------------------------------ the memory: past errors
+
+
+def test_the_error_history_holds_the_errors_of_the_last_k_instants_and_the_start_s_at_reset():
+    actions = np.random.default_rng(4).uniform(0.0, 0.4, 12)
+    plain = _drive(gym.make(ENV_ID, observation="extended", perturbation="realistic"), 7, actions)
+    env = CommandHistory(gym.make(ENV_ID, observation="extended", perturbation="realistic"), 1, error_history=3)
+    ours = _drive(env, 7, actions)
+    assert env.observation_space.shape == (20,) and ours.shape == (13, 20)
+    np.testing.assert_array_equal(ours[:, :10], plain)  # the env's own observation first, then one command
+    past = ours[:, 11:].reshape(13, 3, 3)  # three past instants, oldest first, (x_e, y_e, theta_e) each
+    for t in range(13):
+        for j in range(3):  # instant t - 3 + j, before the start: the start's errors (the robot at rest)
+            np.testing.assert_array_equal(past[t, j], plain[max(t - 3 + j, 0), :3])
+    assert env.observation_space.contains(ours[-1])
+    with pytest.raises(ValueError, match="error_history must be at most 20"):
+        CommandHistory(gym.make(ENV_ID, observation="extended"), 1, error_history=21)
+    with pytest.raises(ValueError, match="error_history must be an integer"):
+        CommandHistory(gym.make(ENV_ID, observation="extended"), 1, error_history=True)
+
+
+def test_the_batched_error_history_equals_single_envs_per_scale_across_an_autoreset():
+    options = TrainOptions(
+        perturbation="realistic",
+        perturbation_scales=(0, 1),
+        observation="extended+history",
+        design_context=True,
+        error_history=2,
+        num_envs=4,
+        paths="eight",
+    )
+    env = make_vec_env(options)
+    obs = env.reset()
+    assert obs.shape == (4, 20)  # 10 extended, 1 command, 2 x 3 errors, 3 design constants
+    actions = np.random.default_rng(3).uniform(0.0, 0.4, 6).astype(np.float32)
+    for u in actions:
+        obs, _, dones, infos = env.step(np.full((4, 1), u, np.float32))
+    for position, scale in enumerate((0, 0, 1, 1)):
+        single = CommandHistory(
+            gym.make(ENV_ID, observation="extended", path="eight", perturbation="realistic", perturbation_scale=scale),
+            1,
+            design=True,
+            error_history=2,
+        )
+        expected = _drive(single, PPO_SEED + 1000 * options.seed + position, actions)[-1]
+        np.testing.assert_allclose(obs[position], expected, atol=1e-6)
+
+
+def test_after_an_autoreset_the_terminal_observation_keeps_the_episode_s_errors_and_the_new_one_starts_afresh():
+    from harness.dr_env import VecCommandHistory
+    from omr_gym.sb3 import SB3VecEnv
+    from omr_gym.vector_env import OMRPathFollowVectorEnv
+
+    venv = SB3VecEnv(OMRPathFollowVectorEnv(num_envs=2, observation="extended", max_episode_steps=3))
+    env = VecCommandHistory(venv, 1, 0.4, error_history=2)
+    seen = [env.reset()]
+    for _ in range(3):
+        obs, _, dones, infos = env.step(np.full((2, 1), 0.3, np.float32))
+        seen.append(obs)
+    assert dones.all()  # the time limit: both finished at the third step and were reset
+    for i in range(2):
+        terminal = infos[i]["terminal_observation"]
+        assert terminal[10] == pytest.approx(0.3)  # the last command sent
+        np.testing.assert_array_equal(terminal[11:17], np.concatenate([seen[1][i, :3], seen[2][i, :3]]))
+        fresh = seen[-1][i]
+        assert fresh[10] == 0.0  # nothing sent yet in the new episode
+        np.testing.assert_array_equal(fresh[11:17], np.tile(fresh[:3], 2))  # the new start's errors
+
+
+def test_a_policy_with_an_error_history_round_trips_and_refuses_an_env_without_it(tmp_path):
+    from stable_baselines3 import PPO
+
+    env = CommandHistory(gym.make(ENV_ID, observation="extended", perturbation="realistic"), 1, True, 4)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
+    path = save_policy(
+        model, tmp_path / "memory.zip", "extended+history", guard=True, design_context=True, error_history=4
+    )
+    meta = read_metadata(path)
+    assert (meta["history_length"], meta["error_history"], meta["design_context"]) == (1, 4, True)
+    agent = PolicyAgent.load(path)
+    assert (agent.history_length, agent.error_history, agent.design_context) == (1, 4, True)
+    own = agent.make_env(path="circle", perturbation="realistic", max_episode_steps=30)
+    agent.check_env(own)
+    assert own.observation_space.shape == (10 + 1 + 12 + 3,)
+    obs, info = own.reset(seed=1)
+    for _ in range(10):
+        obs, _, _, _, info = own.step(np.array([agent.act(obs, info)]))
+    raw = float(np.clip(model.predict(obs, deterministic=True)[0][0], 0.0, 0.4))
+    assert agent.act(obs, info) == pytest.approx(min(raw, info["max_feasible_speed"]), abs=1e-5)
+    fewer = CommandHistory(gym.make(ENV_ID, observation="extended", perturbation="realistic"), 4, True, 3)
+    with pytest.raises(ValueError, match="holds the errors of 3 past instants; the policy takes 4"):
+        agent.check_env(fewer)  # the same number of values (26), another memory
+    from agents.loading import history_spec
+
+    assert history_spec(path) == (1, True, 4)

@@ -286,10 +286,13 @@ BAD_OPTIONS = [
     (["--log-std-init", "inf"], "--log-std-init must be finite"),
     (["--bc-epochs", "0"], "--bc-epochs must be a positive integer"),
     (["--activation", "gelu"], "--activation must be one of relu, tanh; got 'gelu'"),
-    (["--expert", "mpc7"], "--expert must be one of mpc15, mpc3, feasible; got 'mpc7'"),
+    (["--expert", "mpc7"], "--expert must be one of mpc15, mpc3, oracle, feasible; got 'mpc7'"),
     (["--paths", "square"], "--paths must be one of eight, circle, circles, random, mix; got 'square'"),
     (["--observation", "pixels"], "--observation must be one of errors, extended, extended+history; got 'pixels'"),
     (["--observation", "extended+history", "--ppo-guard"], "--ppo-guard: the guard inside PPO's env would change"),
+    (["--error-history", "4"], "--error-history: the past errors follow the command history"),
+    (["--observation", "extended+history", "--error-history", "21"], "--error-history must be at most 20"),
+    (["--expert", "oracle", "--expert-lookahead"], "--expert-lookahead: the oracle MPC predicts through the delay"),
     (["--seed", "x"], "argument --seed: invalid int value: 'x'"),
 ]
 
