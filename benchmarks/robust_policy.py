@@ -36,7 +36,8 @@ The report (Markdown on stdout; ``--json`` writes its numbers, ``--cache`` every
   per-seed means), the paired difference from MPC15 in % (per seed, 95 % t interval,
   :func:`harness.robustness.paired_difference`), the ratio to the oracle, the violations, the
   limit excess, the steps over the known limit and the episodes that ended early;
-- per seed of the policy, the same numbers;
+- per seed of the policy, the same numbers, with the ratio to the oracle's mean cost and the
+  paired 95 % t interval of the difference from the oracle on the same starts, as a ratio;
 - ``--rliable``: the IQM, median and mean of the per-episode cost ratio to MPC15-oracle (with
   ``--oracle``) and to MPC15 over all seeds and held-out episodes, with stratified-bootstrap
   95 % CIs (:func:`harness.seed_runs.rliable_table`); ``--figure`` draws the performance
@@ -219,6 +220,7 @@ def _cell(runs: Mapping[str, list[dict[str, Any]]], reference: list[float], orac
         entry["vs_mpc15"] = paired[run]["p"]["paired"]
         entry["ratio_mpc15"] = paired[run]["p"]["ratio"]
         entry["ratio_oracle"] = to_oracle[run]["p"]["ratio"] if to_oracle is not None else None
+        entry["vs_oracle"] = to_oracle[run]["p"]["paired"] if to_oracle is not None else None
         per_run[run] = entry
     over = {f: spread([e[f] for e in per_run.values()]) for f in (*FIELDS, "ratio_mpc15")}
     over["relative_percent"] = spread([e["vs_mpc15"]["relative_percent"] or 0.0 for e in per_run.values()])
@@ -317,7 +319,8 @@ def report(
 
 
 def _per_seed_table(cells: Mapping[str, dict], labels: Sequence[str], oracle: bool) -> list[str]:
-    head = "| Agent | Seed | Episode cost | Δ cost vs MPC15 % [95 % CI] | " + ("x oracle | " if oracle else "")
+    head = "| Agent | Seed | Episode cost | Δ cost vs MPC15 % [95 % CI] | "
+    head += "x oracle [95 % CI] | " if oracle else ""
     head += "Violations | Limit excess (m/s·s) | Steps over q_max | Ended early |"
     lines = [
         "Per training seed:",
@@ -331,7 +334,10 @@ def _per_seed_table(cells: Mapping[str, dict], labels: Sequence[str], oracle: bo
             ci = p["relative_ci95"]
             rel = f"{p['relative_percent']:+.1f}" + (f" [{ci[0]:+.1f}, {ci[1]:+.1f}]" if ci else "")
             row = f"| {label} | {run} | {e['cost']:.4f} | {rel} | "
-            row += f"{e['ratio_oracle']:.4f} | " if oracle else ""
+            if oracle:  # the paired interval of the difference from the oracle, as a ratio of its mean
+                ci = e["vs_oracle"]["relative_ci95"]
+                bounds = f" [{1 + ci[0] / 100:.4f}, {1 + ci[1] / 100:.4f}]" if ci else ""
+                row += f"{e['ratio_oracle']:.4f}{bounds} | "
             row += (
                 f"{e['violations']:.1f} | {e['limit_excess']:.4f} | {e['known_limit_steps']:.1f} | "
                 f"{e['ended_early']}/{e['episodes']} |"
