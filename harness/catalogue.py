@@ -18,6 +18,9 @@ BC     ``PolicyAgent.load(models/bc_omr.zip)``                     clip
 PPO-DR ``PolicyAgent.load(models/ppo_dr_omr.zip)``: PPO trained     clip
        with domain randomisation over the perturbations; its env
        observes the last D commands sent (``agent.wrap_env``)
+PPO-DR ``PolicyAgent.load(models/ppo_dr_mem_omr.zip)``: PPO-DR        clip
+-MEM   with memory (the errors of the last 4 instants), cloned
+       from the oracle MPC; not in the default columns
 ====== =========================================================== ===============
 
 ``MPC<h>-oracle`` and ``MPC<h>-robust`` (clip) are ``agents.mpc_plant.PlantMPCAgent``, the
@@ -60,6 +63,7 @@ from omr_gym.saturation import Saturation
 __all__ = [
     "AGENT_CHOICES",
     "DEFAULT_AGENTS",
+    "DEFAULT_POLICIES",
     "PAPER_AGENTS",
     "POLICY_MODELS",
     "AgentKind",
@@ -78,10 +82,17 @@ PAPER_AGENTS = ("NC", "VC", "VS", "TP25", "TP50", "MPC3", "MPC15")
 #: What ``evaluate.py`` runs without ``--agents`` (plus PPO / BC when their zips exist).
 DEFAULT_AGENTS = (*PAPER_AGENTS, "FS")
 #: The trained policies and their zip files in the models folder.
-POLICY_MODELS = {"PPO": "ppo_omr.zip", "BC": "bc_omr.zip", "PPO-DR": "ppo_dr_omr.zip"}
+POLICY_MODELS = {
+    "PPO": "ppo_omr.zip",
+    "BC": "bc_omr.zip",
+    "PPO-DR": "ppo_dr_omr.zip",
+    "PPO-DR-MEM": "ppo_dr_mem_omr.zip",
+}
+#: The policies the default evaluation adds when their zips exist (Table 1's learned columns).
+DEFAULT_POLICIES = ("PPO", "BC", "PPO-DR")
 AGENT_CHOICES = (
     "NC, VC, VS, TP25, TP50 (or TP<percent>), MPC3, MPC15 (or MPC<horizon>), "
-    "MPC15-oracle, MPC15-robust (or MPC<horizon>-oracle/-robust), FS, PPO, BC, PPO-DR"
+    "MPC15-oracle, MPC15-robust (or MPC<horizon>-oracle/-robust), FS, PPO, BC, PPO-DR, PPO-DR-MEM"
 )
 SATURATION_CHOICES = "none, clip, scale, priority, priority:<share in [0, 1]>"
 #: The observation variant that appends the commands sent (a policy's zip records D).

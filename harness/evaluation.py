@@ -156,7 +156,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--models",
         metavar="DIR",
         default="models",
-        help="folder holding ppo_omr.zip, bc_omr.zip and ppo_dr_omr.zip (PPO, BC, PPO-DR). Default: models",
+        help="folder holding ppo_omr.zip, bc_omr.zip, ppo_dr_omr.zip and ppo_dr_mem_omr.zip (PPO, BC, PPO-DR, "
+        "PPO-DR-MEM). Default: models",
     )
     parser.add_argument(
         "--perturbation",

@@ -32,6 +32,7 @@ import numpy as np
 from harness.catalogue import (
     AGENT_CHOICES,
     DEFAULT_AGENTS,
+    DEFAULT_POLICIES,
     HISTORY,
     POLICY_MODELS,
     AgentKind,
@@ -280,7 +281,7 @@ def _agent_specs(
         defaults = (
             []
             if agents is not None
-            else [*DEFAULT_AGENTS, *(n for n, f in POLICY_MODELS.items() if (models_dir / f).is_file())]
+            else [*DEFAULT_AGENTS, *(n for n in DEFAULT_POLICIES if (models_dir / POLICY_MODELS[n]).is_file())]
         )
     override = _saturation(saturation)
     try:

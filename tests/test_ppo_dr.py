@@ -302,9 +302,10 @@ def test_the_randomised_training_env_spreads_the_scales_and_never_uses_evaluatio
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", [False, True])
-def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path, design):
+@pytest.mark.parametrize(("design", "errors"), [(False, 0), (True, 2)])
+def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path, design, errors):
     args = ["--design-context"] if design else []
+    args += ["--error-history", str(errors), "--validation-episodes", "3"]
     args += [
         "--observation", "extended+history", "--perturbation", "realistic", "--perturbation-scales", "0,1,1.5",
         "--expert", "feasible", "--bc-episodes", "3", "--bc-steps", "30", "--bc-epochs", "1", "--dagger-rounds", "1",
@@ -319,8 +320,15 @@ def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path, design):
     for name in ("bc_omr.zip", "ppo_omr.zip"):
         agent = PolicyAgent.load(run / name)
         assert (agent.observation, agent.history_length, agent.design_context) == ("extended+history", 2, design)
+        assert agent.error_history == errors
         assert agent.perturbation == {"preset": "realistic", "scales": [0.0, 1.0, 1.5], "delays": [0, 1, 2]}
     assert PolicyAgent.load(run / "ppo_omr.zip").metadata["timesteps"] == 256
+    # the run selected its weights on validation starts spread over the three scales
+    validation = json.loads((run / "validation.json").read_text())
+    assert [e["timesteps"] for e in validation["scores"]] == [4, 256]  # the starting policy (first step), the end
+    for entry in validation["scores"]:
+        assert len(entry["cost_by_scale"]) == 3 and entry["cost"] == pytest.approx(np.mean(entry["cost_by_scale"]))
+    assert validation["selected"]["cost"] == min(e["cost"] for e in validation["scores"])
 
 
 def test_the_shipped_model_loads_and_acts_in_a_perturbed_env():
@@ -560,3 +568,31 @@ def test_a_policy_with_an_error_history_round_trips_and_refuses_an_env_without_i
     from agents.loading import history_spec
 
     assert history_spec(path) == (1, True, 4)
+
+
+def test_evaluate_py_scores_a_memory_policy_zip_as_the_policy_itself_drives_its_own_env(tmp_path):
+    from cli_signals import run_evaluate
+    from stable_baselines3 import PPO
+
+    from omr_gym.rollout import rollout
+
+    env = CommandHistory(gym.make(ENV_ID, observation="extended", perturbation="realistic"), 1, True, 3)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=64, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
+    import torch
+
+    with torch.no_grad():
+        model.policy.action_net.bias.fill_(0.3)  # a policy that drives
+    zip_path = save_policy(
+        model, tmp_path / "memory.zip", "extended+history", True, design_context=True, error_history=3
+    )
+    out = tmp_path / "out"
+    proc = run_evaluate(
+        "--policy", f"mem={zip_path}", "--agents", "VC", "--perturbation", "realistic", "--seeds", "2-3",
+        "--episode-seconds", "2", "--no-plots", "--out", str(out),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    scored = json.loads((out / "results.json").read_text())["agents"]["mem"]["episodes"]
+    agent = PolicyAgent.load(zip_path)
+    for episode in scored:
+        own = agent.make_env(path="eight", perturbation="realistic", max_episode_steps=40)
+        assert episode["episode_cost"] == pytest.approx(rollout(own, agent, seed=episode["seed"]).cost, rel=1e-9)
