@@ -15,7 +15,7 @@ It calls the same functions as the single env (:func:`omr_gym.scenarios.initial_
 ``gym.make("OMRPathFollow-v0", ...).reset(seed=seed + i)`` step for step (to rounding, 1e-12
 in the tests).
 
-Autoreset (``autoreset_mode``, also in ``metadata["autoreset_mode"]``), Gymnasium's two modes:
+Autoreset (``autoreset_mode``, also in ``metadata["autoreset_mode"]``), Gymnasium's three modes:
 
 - ``"next-step"`` (default, Gymnasium's default and what its vector wrappers such as
   ``NormalizeObservation`` need): when sub-env i ends (terminated, or truncated by the time
@@ -29,8 +29,11 @@ Autoreset (``autoreset_mode``, also in ``metadata["autoreset_mode"]``), Gymnasiu
   finished one (an object array, None for the others) and ``infos["final_info"]`` holds
   that step's info (each key masked by ``"_" + key``, Gymnasium's convention).  No action
   is wasted on a reset step.
+- ``"disabled"``: no sub-env is reset by ``step``; the caller resets the finished ones with
+  ``reset(options={"reset_mask": mask})`` before the next step, and stepping a sub-env that
+  ended raises ``RuntimeError`` (Gymnasium's ``SyncVectorEnv`` asserts the same).
 
-Both are checked in lockstep against Gymnasium's ``SyncVectorEnv`` in the same mode
+All three are checked in lockstep against Gymnasium's ``SyncVectorEnv`` in the same mode
 (tests/test_autoreset.py).  This module imports neither SB3 nor torch.
 
 Info keys are those of the single env, stacked: ``(N,)`` arrays for scalars and ``(N, 3)``
@@ -401,6 +404,12 @@ class OMRPathFollowVectorEnv(VectorEnv):
         """
         if not self._started:
             raise RuntimeError("call reset() before step()")
+        if self.autoreset_mode is AutoresetMode.DISABLED and np.count_nonzero(self._autoreset):
+            ended = np.flatnonzero(self._autoreset).tolist()
+            raise RuntimeError(
+                f"sub-envs {ended} ended and autoreset_mode is 'disabled': reset them with "
+                "reset(options={'reset_mask': mask}) before the next step"
+            )
         cfg, plant, ev = self.config, self._plant, self._ev
         u_R = self._check_actions(actions)
         u_act = u_R if plant is None else plant.send(u_R)  # the actuation delay
@@ -469,6 +478,8 @@ class OMRPathFollowVectorEnv(VectorEnv):
                 self._autoreset[resetting] = False
                 infos = self._reset_step_infos(resetting, step_keys)
                 return self._obs, rewards, terminated, truncated, infos
+        elif self.autoreset_mode is AutoresetMode.DISABLED:
+            self._autoreset = terminated | truncated  # the caller resets them (reset_mask)
         else:
             done = terminated | truncated
             if np.count_nonzero(done):  # the sub-envs that ended at this step start again now
@@ -511,7 +522,7 @@ class OMRPathFollowVectorEnv(VectorEnv):
         return self._started
 
     def set_autoreset_mode(self, mode: str | AutoresetMode) -> None:
-        """Choose next-step or same-step autoreset before the first ``reset()``."""
+        """Choose next-step, same-step or disabled autoreset before the first ``reset()``."""
         if self._started:
             raise RuntimeError("the autoreset mode can only be changed before the first reset()")
         self.autoreset_mode = _autoreset_mode(mode)
@@ -573,19 +584,24 @@ def _constant_truth(q_max: float, wheel_distance: float, n: int) -> dict[str, np
 
 
 def _autoreset_mode(mode: str | AutoresetMode) -> AutoresetMode:
-    """Gymnasium's ``AutoresetMode`` (NEXT_STEP or SAME_STEP) from a member or its name."""
+    """Gymnasium's ``AutoresetMode`` (NEXT_STEP, SAME_STEP or DISABLED) from a member or its name."""
     if isinstance(mode, AutoresetMode) and mode in _AUTORESET_MODES.values():
         return mode
     key = mode.lower().replace("-", "").replace("_", "") if isinstance(mode, str) else None
     if key not in _AUTORESET_MODES:
         raise ValueError(
             f"unknown autoreset_mode {mode!r}; valid choices: 'next-step' (Gymnasium's default, what its "
-            "vector wrappers need) and 'same-step' (what SB3 needs), or AutoresetMode.NEXT_STEP / SAME_STEP"
+            "vector wrappers need), 'same-step' (what SB3 needs) and 'disabled' (the caller resets with "
+            "reset_mask), or AutoresetMode.NEXT_STEP / SAME_STEP / DISABLED"
         )
     return _AUTORESET_MODES[key]
 
 
-_AUTORESET_MODES = {"nextstep": AutoresetMode.NEXT_STEP, "samestep": AutoresetMode.SAME_STEP}
+_AUTORESET_MODES = {
+    "nextstep": AutoresetMode.NEXT_STEP,
+    "samestep": AutoresetMode.SAME_STEP,
+    "disabled": AutoresetMode.DISABLED,
+}
 
 
 def _fields(ev: LawEvaluation) -> tuple[Any, ...]:

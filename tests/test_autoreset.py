@@ -1,4 +1,4 @@
-"""The batched env in both autoreset modes, in lockstep with Gymnasium's SyncVectorEnv."""
+"""The batched env in its three autoreset modes, in lockstep with Gymnasium's SyncVectorEnv."""
 
 from __future__ import annotations
 
@@ -49,4 +49,37 @@ def test_bad_autoreset_modes_are_refused():
     with pytest.raises(ValueError, match="unknown autoreset_mode 'always'; valid choices: 'next-step'"):
         OMRPathFollowVectorEnv(num_envs=2, autoreset_mode="always")
     with pytest.raises(ValueError, match="unknown autoreset_mode"):
-        OMRPathFollowVectorEnv(num_envs=2, autoreset_mode=AutoresetMode.DISABLED)
+        OMRPathFollowVectorEnv(num_envs=2, autoreset_mode=3)
+
+
+@pytest.mark.parametrize("perturbation", ["nominal", "realistic"])
+def test_disabled_autoreset_follows_sync_vector_env_with_the_caller_s_masked_resets(perturbation):
+    n, max_steps = 4, 25
+    kwargs = {"max_episode_steps": max_steps, "max_distance": 0.6, "perturbation": perturbation}
+    batched = OMRPathFollowVectorEnv(num_envs=n, autoreset_mode="disabled", **kwargs)
+    assert batched.metadata["autoreset_mode"] is AutoresetMode.DISABLED
+    sync = gym.vector.SyncVectorEnv(
+        [lambda: gym.make(ENV_ID, **kwargs) for _ in range(n)], autoreset_mode=AutoresetMode.DISABLED
+    )
+    a, _ = batched.reset(seed=11)
+    b, _ = sync.reset(seed=11)
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    actions = uniform_actions(n, 90, seed=2)
+    resets = 0
+    for u in actions:
+        a, ra, ta, tra, ia = batched.step(u)
+        b, rb, tb, trb, ib = sync.step(u)
+        np.testing.assert_allclose(a, b, atol=1e-6)
+        np.testing.assert_allclose(ra, rb, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(ta, tb)
+        np.testing.assert_array_equal(tra, trb)
+        np.testing.assert_allclose(ia["s"], ib["s"], atol=1e-9)
+        done = ta | tra
+        if done.any():  # nothing was reset by the step: the caller resets the finished sub-envs
+            with pytest.raises(RuntimeError, match=r"ended and autoreset_mode is 'disabled'"):
+                batched.step(u)
+            a, _ = batched.reset(options={"reset_mask": done})
+            b, _ = sync.reset(options={"reset_mask": done})
+            np.testing.assert_allclose(a, b, atol=1e-6)
+            resets += int(done.sum())
+    assert resets >= n  # every sub-env ended and was reset at least once

@@ -256,6 +256,13 @@ def test_the_policy_refuses_an_env_that_does_not_show_its_history(history_zip):
     agent.check_env(agent.make_env())  # nominal, no delay: the last 2 commands sent
 
 
+def test_the_catalogue_names_the_memory_model_and_builds_its_env_with_the_past_errors():
+    spec = agent_spec("PPO-DR-MEM", None, ROOT / "models")
+    env = make_env(spec, "eight", 50, observation="extended+history", perturbation="realistic")
+    assert isinstance(env, CommandHistory) and (env.length, env.design, env.error_history) == (1, True, 4)
+    PolicyAgent.load(spec.model).check_env(env)
+
+
 def test_the_catalogue_builds_the_policy_s_env_under_a_perturbation(history_zip, tmp_path):
     (tmp_path / "ppo_dr_omr.zip").write_bytes(history_zip.read_bytes())
     spec = agent_spec("PPO-DR", None, tmp_path)
@@ -331,10 +338,11 @@ def test_train_py_with_a_perturbation_and_a_tiny_budget(tmp_path, design, errors
     assert validation["selected"]["cost"] == min(e["cost"] for e in validation["scores"])
 
 
-def test_the_shipped_model_loads_and_acts_in_a_perturbed_env():
-    agent = PolicyAgent.load(SHIPPED)
+@pytest.mark.parametrize(("zip_name", "errors"), [("ppo_dr_omr.zip", 0), ("ppo_dr_mem_omr.zip", 4)])
+def test_the_shipped_model_loads_and_acts_in_a_perturbed_env(zip_name, errors):
+    agent = PolicyAgent.load(ROOT / "models" / zip_name)
     assert agent.observation == "extended+history" and agent.perturbation["preset"] == "realistic"
-    assert (agent.history_length, agent.design_context) == (1, True)
+    assert (agent.history_length, agent.design_context, agent.error_history) == (1, True, errors)
     env = agent.make_env(perturbation="realistic", max_episode_steps=200)
     agent.check_env(env)
     obs, info = env.reset(seed=0)
