@@ -227,7 +227,17 @@ def _cell(runs: Mapping[str, list[dict[str, Any]]], reference: list[float], orac
     if oracle is not None:
         over["ratio_oracle"] = spread([e["ratio_oracle"] for e in per_run.values()])
     over["ended_early"] = sum(e["ended_early"] for e in per_run.values())
-    return {"runs": per_run, "over_runs": over}
+    cell: dict[str, Any] = {"runs": per_run, "over_runs": over}
+    if len(runs) > 1:  # the recipe over its seeds: each start's mean cost over the runs, paired
+        from harness.robustness import paired_difference
+
+        pooled = [float(sum(c)) / len(runs) for c in zip(*(v["p"] for v in costs.values()), strict=True)]
+        cell["pooled"] = {
+            "cost": float(sum(pooled)) / len(pooled),
+            "vs_mpc15": paired_difference(pooled, reference),
+            "vs_oracle": None if oracle is None else paired_difference(pooled, oracle),
+        }
+    return cell
 
 
 def _value(over: Mapping[str, Any], field: str, fmt: str) -> str:
@@ -323,27 +333,47 @@ def _per_seed_table(cells: Mapping[str, dict], labels: Sequence[str], oracle: bo
     head += "x oracle [95 % CI] | " if oracle else ""
     head += "Violations | Limit excess (m/s·s) | Steps over q_max | Ended early |"
     lines = [
-        "Per training seed:",
+        "Per training seed (and, for several seeds, their per-start mean cost paired with the references):",
         "",
         head,
         "|---|---|---:|---:|" + ("---:|" if oracle else "") + "---:|---:|---:|---:|",
     ]
     for label in labels:
-        for run, e in cells[label]["runs"].items():
-            p = e["vs_mpc15"]
-            ci = p["relative_ci95"]
-            rel = f"{p['relative_percent']:+.1f}" + (f" [{ci[0]:+.1f}, {ci[1]:+.1f}]" if ci else "")
-            row = f"| {label} | {run} | {e['cost']:.4f} | {rel} | "
-            if oracle:  # the paired interval of the difference from the oracle, as a ratio of its mean
-                ci = e["vs_oracle"]["relative_ci95"]
-                bounds = f" [{1 + ci[0] / 100:.4f}, {1 + ci[1] / 100:.4f}]" if ci else ""
-                row += f"{e['ratio_oracle']:.4f}{bounds} | "
+        runs = cells[label]["runs"]
+        for run, e in runs.items():
+            row = f"| {label} | {run} | {e['cost']:.4f} | {_paired_text(e['vs_mpc15'])} | "
+            row += f"{_ratio_text(e['ratio_oracle'], e['vs_oracle'])} | " if oracle else ""
             row += (
                 f"{e['violations']:.1f} | {e['limit_excess']:.4f} | {e['known_limit_steps']:.1f} | "
                 f"{e['ended_early']}/{e['episodes']} |"
             )
             lines.append(row)
+        pooled = cells[label].get("pooled")
+        if pooled is not None:
+            over = cells[label]["over_runs"]
+            row = f"| {label} | {len(runs)} seeds pooled | {pooled['cost']:.4f} | {_paired_text(pooled['vs_mpc15'])} | "
+            if oracle:
+                vs = pooled["vs_oracle"]
+                row += f"{_ratio_text(pooled['cost'] / vs['reference_mean'], vs)} | "
+            episodes = sum(e["episodes"] for e in runs.values())
+            row += (
+                f"{over['violations']['mean']:.1f} | {over['limit_excess']['mean']:.4f} | "
+                f"{over['known_limit_steps']['mean']:.1f} | {over['ended_early']}/{episodes} |"
+            )
+            lines.append(row)
     return [*lines, ""]
+
+
+def _paired_text(p: Mapping[str, Any]) -> str:
+    """A paired difference in % with its 95 % interval."""
+    ci = p["relative_ci95"]
+    return f"{p['relative_percent']:+.1f}" + (f" [{ci[0]:+.1f}, {ci[1]:+.1f}]" if ci else "")
+
+
+def _ratio_text(ratio: float, paired: Mapping[str, Any]) -> str:
+    """A ratio to the oracle's mean with the paired interval of the difference, as a ratio."""
+    ci = paired["relative_ci95"]
+    return f"{ratio:.4f}" + (f" [{1 + ci[0] / 100:.4f}, {1 + ci[1] / 100:.4f}]" if ci else "")
 
 
 def rliable_section(

@@ -162,6 +162,20 @@ def test_the_report_ranks_within_the_limit_behind_the_guards_and_raw_as_they_act
     )
     per_seed_rows = [line for line in md if line.startswith("| PPO-DR") and "| seed " in line]
     assert len(per_seed_rows) == 3 * len(models)
+    # the recipe over its seeds: each start's mean over the two runs, paired with the references
+    pooled = cell["pooled"]
+    mean_run = [0.92 * 10.0, 0.92 * 11.0]  # (0.90 + 0.94) / 2 of MPC15's costs
+    assert pooled["cost"] == pytest.approx(np.mean(mean_run))
+    assert pooled["vs_mpc15"]["relative_percent"] == pytest.approx(-8.0)
+    assert pooled["vs_oracle"]["mean_difference"] == pytest.approx(np.mean(mean_run) - 8.5)
+    assert pooled["vs_oracle"]["ci95"][0] < pooled["vs_oracle"]["mean_difference"] < pooled["vs_oracle"]["ci95"][1]
+    pooled_rows = [line for line in md if "| 2 seeds pooled |" in line]
+    assert len(pooled_rows) == 3 and pooled_rows[1].startswith("| PPO-DR + nominal guard (as shipped) |")
+    ratio = np.mean(mean_run) / 8.5
+    assert f"| {ratio:.4f} [" in pooled_rows[1]
+    # each seed's ratio to the oracle with its paired interval
+    one = cell["runs"]["seed 0"]["vs_oracle"]
+    assert one["mean_difference"] == pytest.approx(0.90 * 10.5 - 8.5)
 
 
 def test_the_rliable_section_pools_the_seeds_and_draws_the_profiles(tmp_path):
