@@ -84,18 +84,20 @@ def test_the_design_constants_follow_the_commands_and_are_the_plant_s_design_not
         CommandHistory(gym.make(ENV_ID, observation="extended"), 1, design=1)
 
 
-def test_the_batched_history_with_design_constants_equals_single_envs_per_scale():
+@pytest.mark.parametrize("errors", [0, 2])
+def test_the_batched_history_with_design_constants_equals_single_envs_per_scale(errors):
     options = TrainOptions(
         perturbation="realistic",
         perturbation_scales=(0, 1),
         observation="extended+history",
         design_context=True,
+        error_history=errors,
         num_envs=4,
         paths="eight",
     )
     env = make_vec_env(options)
     obs = env.reset()
-    assert obs.shape == (4, 14)
+    assert obs.shape == (4, 14 + 3 * errors)  # 10 extended, 1 command, the past errors, 3 design constants
     actions = np.random.default_rng(3).uniform(0.0, 0.4, 6).astype(np.float32)
     for u in actions:
         obs, _, _, _ = env.step(np.full((4, 1), u, np.float32))
@@ -104,11 +106,12 @@ def test_the_batched_history_with_design_constants_equals_single_envs_per_scale(
             gym.make(ENV_ID, observation="extended", path="eight", perturbation="realistic", perturbation_scale=scale),
             1,
             design=True,
+            error_history=errors,
         )
         expected = _drive(single, PPO_SEED + 1000 * options.seed + position, actions)[-1]
         np.testing.assert_allclose(obs[position], expected, atol=1e-6)
-    np.testing.assert_allclose(obs[:2, 11:], 0.0)  # the nominal robot: all design constants 0
-    np.testing.assert_allclose(obs[2:, 11:], [[1.0, 1.0, 0.12]] * 2, rtol=1e-6)
+    np.testing.assert_allclose(obs[:2, -3:], 0.0)  # the nominal robot: all design constants 0
+    np.testing.assert_allclose(obs[2:, -3:], [[1.0, 1.0, 0.12]] * 2, rtol=1e-6)
     with pytest.raises(OptionsError, match="design_context: the design constants follow the command history"):
         TrainOptions(design_context=True)
 
@@ -500,33 +503,6 @@ def test_the_error_history_holds_the_errors_of_the_last_k_instants_and_the_start
         CommandHistory(gym.make(ENV_ID, observation="extended"), 1, error_history=21)
     with pytest.raises(ValueError, match="error_history must be an integer"):
         CommandHistory(gym.make(ENV_ID, observation="extended"), 1, error_history=True)
-
-
-def test_the_batched_error_history_equals_single_envs_per_scale_across_an_autoreset():
-    options = TrainOptions(
-        perturbation="realistic",
-        perturbation_scales=(0, 1),
-        observation="extended+history",
-        design_context=True,
-        error_history=2,
-        num_envs=4,
-        paths="eight",
-    )
-    env = make_vec_env(options)
-    obs = env.reset()
-    assert obs.shape == (4, 20)  # 10 extended, 1 command, 2 x 3 errors, 3 design constants
-    actions = np.random.default_rng(3).uniform(0.0, 0.4, 6).astype(np.float32)
-    for u in actions:
-        obs, _, dones, infos = env.step(np.full((4, 1), u, np.float32))
-    for position, scale in enumerate((0, 0, 1, 1)):
-        single = CommandHistory(
-            gym.make(ENV_ID, observation="extended", path="eight", perturbation="realistic", perturbation_scale=scale),
-            1,
-            design=True,
-            error_history=2,
-        )
-        expected = _drive(single, PPO_SEED + 1000 * options.seed + position, actions)[-1]
-        np.testing.assert_allclose(obs[position], expected, atol=1e-6)
 
 
 def test_after_an_autoreset_the_terminal_observation_keeps_the_episode_s_errors_and_the_new_one_starts_afresh():
