@@ -64,6 +64,9 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 GRACE_SECONDS = 10.0
 #: Seconds between two looks at the parent, where the parent-death signal is not available.
 WATCH_SECONDS = 0.5
+#: An orphaned worker's tries at removing the pool's temporary folder, and the pause between them (s).
+REMOVE_TRIES = 20
+REMOVE_PAUSE = 0.05
 _PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 
 
@@ -297,10 +300,20 @@ def _worker_handler(signum: int, frame: Any) -> None:
 
 
 def _remove_orphaned_tmpdir() -> None:
-    """Remove the pool's temporary folder when the parent, which owns it, is gone."""
-    parent = _Worker.parent
-    if _Worker.tmpdir is not None and parent is not None and not _parent_alive(parent, _Worker.direct):
-        shutil.rmtree(_Worker.tmpdir, ignore_errors=True)
+    """Remove the pool's temporary folder when the parent, which owns it, is gone.
+
+    The pool's other workers end at the same moment and may still be removing their own
+    files in it (a compiler's build folder, which its tied shell also removes), so that one
+    pass can find the folder not yet empty: it is tried again for up to a second.
+    """
+    parent, tmpdir = _Worker.parent, _Worker.tmpdir
+    if tmpdir is None or parent is None or _parent_alive(parent, _Worker.direct):
+        return
+    for _ in range(REMOVE_TRIES):
+        shutil.rmtree(tmpdir, ignore_errors=True)
+        if not os.path.lexists(tmpdir):
+            return
+        threading.Event().wait(REMOVE_PAUSE)
 
 
 def die_with_parent(parent: int, signum: int = signal.SIGTERM) -> None:
@@ -350,6 +363,9 @@ def worker_init(parent: int, tmpdir: str | None = None) -> None:
         os.setpgrp()  # its own process group: the parent ends it and what it started together
     if tmpdir is not None:
         tempfile.tempdir = tmpdir
+        # Also at a plain exit: a worker whose parent was killed ends when its task queue
+        # closes, and that path runs neither the signal handler nor run_in_worker's cleanup.
+        atexit.register(_remove_orphaned_tmpdir)
     die_with_parent(parent)
     if hasattr(signal, "pthread_sigmask"):
         try:  # blocked() by the parent; a signal that came meanwhile is handled here

@@ -483,3 +483,41 @@ def test_the_baselines_training_dies_with_a_killed_command_line(tmp_path):
     stopped = run.stopped()
     assert stopped.returncode == -signal.SIGKILL
     assert stopped.alive == [], stopped.describe()
+
+
+def test_an_orphaned_worker_removes_the_pool_folder_while_another_still_writes_in_it(tmp_path, monkeypatch):
+    """The pool's workers end together: one pass of rmtree can meet another worker's late files."""
+    import threading
+
+    from harness import signals
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a parent that is gone
+    folder = tmp_path / "omr-eval-workers-x"
+    folder.mkdir()
+    monkeypatch.setattr(signals._Worker, "parent", dead.pid)
+    monkeypatch.setattr(signals._Worker, "direct", False)
+    monkeypatch.setattr(signals._Worker, "tmpdir", str(folder))
+    stop = time.monotonic() + 0.3
+
+    def other_worker() -> None:  # keeps writing build files for a moment, as a dying compiler does
+        k = 0
+        while time.monotonic() < stop:
+            build = folder / f"omr_mpc_jit_{k}"
+            try:
+                build.mkdir(parents=False)
+                (build / "omr_mpc.c").write_text("int f;\n")
+            except OSError:
+                pass
+            k += 1
+
+    writer = threading.Thread(target=other_worker)
+    writer.start()
+    time.sleep(0.02)
+    signals._remove_orphaned_tmpdir()
+    writer.join()
+    assert not folder.exists()  # a later pass removed what the first one found not yet empty
+    monkeypatch.setattr(signals._Worker, "parent", os.getpid())  # a live parent: the folder is its own
+    folder.mkdir()
+    signals._remove_orphaned_tmpdir()
+    assert folder.exists()
