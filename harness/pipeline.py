@@ -97,8 +97,8 @@ def _say(message: str) -> None:
 
 # ------------------------------------------------------------------------------ building blocks
 def scale_of(options: TrainOptions, k: int) -> float:
-    """The perturbation scale of episode or sub-env ``k``: round-robin over ``perturbation_scales``."""
-    return options.perturbation_scales[k % len(options.perturbation_scales)]
+    """The perturbation scale of episode or sub-env ``k`` (:meth:`TrainOptions.scale_of`)."""
+    return options.scale_of(k)
 
 
 def tasks(options: TrainOptions, episodes: int, seed0: int) -> list[Task]:
@@ -132,11 +132,8 @@ def make_vec_env(options: TrainOptions) -> VecEnv:
     specs = path_counts(options.paths, options.num_envs)
     history = options.observed_history()
     observation = "extended" if history else options.observation.value
-    groups: dict[float, list[int]] = {}
-    for i in range(options.num_envs):
-        groups.setdefault(scale_of(options, i), []).append(i)
     parts: list[VecEnv] = []
-    for scale, idx in groups.items():
+    for scale, idx in options.scale_groups(options.num_envs).items():
         venv = OMRPathFollowVectorEnv(
             num_envs=len(idx),
             paths=[make_path_spec(specs[i]) for i in idx],

@@ -494,6 +494,17 @@ class TrainOptions:
         """D, the commands sent an ``"extended+history"`` policy observes: the largest delay, at least 1."""
         return max(1, *self.delays())
 
+    def scale_of(self, k: int) -> float:
+        """The perturbation scale of episode or sub-env ``k``: round-robin over ``perturbation_scales``."""
+        return self.perturbation_scales[k % len(self.perturbation_scales)]
+
+    def scale_groups(self, n: int) -> dict[float, list[int]]:
+        """Episodes or sub-envs ``0..n-1`` grouped by :meth:`scale_of`, the scales in their first order."""
+        groups: dict[float, list[int]] = {}
+        for k in range(n):
+            groups.setdefault(self.scale_of(k), []).append(k)
+        return groups
+
     def observed_history(self) -> int:
         """D, the commands sent every env appends to its observation (0: the env's own observation)."""
         return self.history_length() if self.observation is Observation.EXTENDED_HISTORY else 0

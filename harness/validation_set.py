@@ -48,11 +48,11 @@ def validation_cost(
     """Mean episode cost and saturated steps of ``policy`` on the validation starts.
 
     The raw network (no guard) on the paper's robot.  Under domain randomisation
-    (``options.randomised``) start k runs at ``perturbation_scales[k % len(scales)]`` (one
-    batched env per scale, as PPO's training env), and the policy acts as it ships: behind
-    the wheel-limit guard ``min(u_R, info["max_feasible_speed"])`` when ``options.guard``.
-    With the history observation the envs observe the extended values, the last D commands
-    sent, the past errors and the design constants the options ask for
+    (``options.randomised``) start k runs at ``options.scale_of(k)`` (one batched env per
+    scale, as PPO's training env), and the policy acts as it ships: behind the wheel-limit
+    guard ``min(u_R, info["max_feasible_speed"])`` when ``options.guard``.  With the history
+    observation the envs observe the extended values, the last D commands sent, the past
+    errors and the design constants the options ask for
     (:class:`omr_gym.history.HistoryBuffer`, as :class:`harness.dr_env.VecCommandHistory`).
 
     Args:
@@ -65,70 +65,84 @@ def validation_cost(
     Returns:
         ``cost`` (mean episode cost), ``saturated`` (steps over all episodes; the nominal
         limit's, ``info["saturated"]``), ``episodes``; under domain randomisation also
-        ``cost_by_scale`` (the mean episode cost at each scale, in ``perturbation_scales`` order).
+        ``cost_by_scale`` (the mean episode cost at each scale, in the scales' first order).
     """
     specs = path_counts(options.paths, episodes)
-    history = options.observed_history()
-    observation = "extended" if history else options.observation.value
-    guard = options.guard and options.randomised
+    groups = options.scale_groups(episodes) if options.randomised else {1.0: list(range(episodes))}
     far = set(_far_indices(episodes, far_share).tolist())
     rng = np.random.default_rng(VALIDATION_SEED)
     layers = numpy_mlp(policy)
-    scales = options.perturbation_scales
     cost = np.zeros(episodes)
     saturated = 0
-    for j, scale in enumerate(scales):
-        idx = list(range(j, episodes, len(scales))) if options.randomised else list(range(episodes))
-        if not idx:
-            continue
+    for scale, idx in groups.items():
         venv = OMRPathFollowVectorEnv(
             num_envs=len(idx),
             paths=[make_path_spec(specs[k]) for k in idx],
-            observation=observation,
+            observation="extended" if options.observed_history() else options.observation.value,
             saturation="clip",
             max_episode_steps=steps,
             **options.env_kwargs(scale),
         )
-        obs, info = venv.reset(seed=[VALIDATION_SEED + k for k in idx])
-        limit = np.array(info["max_feasible_speed"], dtype=float)
-        for local, k in enumerate(idx):
-            if k not in far:
-                continue
-            x, y, theta = (float(v) for v in info["pose"][local])
-            distance, direction = rng.uniform(0.5, 1.0), rng.uniform(-math.pi, math.pi)
-            pose = (
-                x + distance * math.cos(direction),
-                y + distance * math.sin(direction),
-                theta + rng.uniform(-1, 1) * math.pi / 4,
-            )
-            mask = np.zeros(len(idx), dtype=bool)
-            mask[local] = True
-            obs, moved = venv.reset(options={"reset_mask": mask, "pose": pose, "s": float(info["s"][local])})
-            limit[local] = float(moved["max_feasible_speed"][local])
-        if history:
-            design = np.tile(design_values(venv.config), (len(idx), 1)) if options.design_context else None
-            buffer = HistoryBuffer(len(idx), history, venv.config.u_max, design, options.error_history)
-            obs = buffer.start(obs)
-        part = np.zeros(len(idx))
-        running = np.ones(len(idx), dtype=bool)
-        for _ in range(steps):
-            u = np.clip(forward(layers, obs.astype(np.float64))[:, 0], 0.0, venv.config.u_max)
-            if guard:
-                u = np.minimum(u, limit)
-            obs, reward, terminated, truncated, info = venv.step(u)
-            if history:
-                buffer.send(u)
-                obs = buffer.observe(obs)
-            limit = np.asarray(info["max_feasible_speed"], dtype=float)
-            part[running] -= reward[running]
-            saturated += int(np.sum(np.asarray(info["saturated"], dtype=bool) & running))
-            running &= ~(terminated | truncated)
-            if not running.any():
-                break
-        cost[idx] = part
-        if not options.randomised:
-            break
+        obs, limit = _starts(venv, idx, far, rng)
+        cost[idx], steps_over = _drive(venv, layers, options, obs, limit, steps)
+        saturated += steps_over
     out: dict[str, Any] = {"cost": float(cost.mean()), "saturated": saturated, "episodes": episodes}
     if options.randomised:
-        out["cost_by_scale"] = [float(cost[j :: len(scales)].mean()) for j in range(min(len(scales), episodes))]
+        out["cost_by_scale"] = [float(cost[idx].mean()) for idx in groups.values()]
     return out
+
+
+def _starts(venv: OMRPathFollowVectorEnv, idx: list[int], far: set[int], rng: np.random.Generator) -> tuple[Any, Any]:
+    """Reset start k of ``idx`` from seed ``VALIDATION_SEED + k``, the ``far`` ones moved further out.
+
+    Returns:
+        The observations and the largest feasible u_R of every sub-env (m/s).
+    """
+    obs, info = venv.reset(seed=[VALIDATION_SEED + k for k in idx])
+    limit = np.array(info["max_feasible_speed"], dtype=float)
+    for local, k in enumerate(idx):
+        if k not in far:
+            continue
+        x, y, theta = (float(v) for v in info["pose"][local])
+        distance, direction = rng.uniform(0.5, 1.0), rng.uniform(-math.pi, math.pi)
+        pose = (
+            x + distance * math.cos(direction),
+            y + distance * math.sin(direction),
+            theta + rng.uniform(-1, 1) * math.pi / 4,
+        )
+        mask = np.zeros(len(idx), dtype=bool)
+        mask[local] = True
+        obs, moved = venv.reset(options={"reset_mask": mask, "pose": pose, "s": float(info["s"][local])})
+        limit[local] = float(moved["max_feasible_speed"][local])
+    return obs, limit
+
+
+def _drive(
+    venv: OMRPathFollowVectorEnv, layers: Any, options: TrainOptions, obs: Any, limit: Any, steps: int
+) -> tuple[np.ndarray, int]:
+    """Every sub-env's episode cost (each counted until it ends) and the saturated steps."""
+    history = options.observed_history()
+    guard = options.guard and options.randomised
+    buffer = None
+    if history:
+        design = np.tile(design_values(venv.config), (venv.num_envs, 1)) if options.design_context else None
+        buffer = HistoryBuffer(venv.num_envs, history, venv.config.u_max, design, options.error_history)
+        obs = buffer.start(obs)
+    cost = np.zeros(venv.num_envs)
+    saturated = 0
+    running = np.ones(venv.num_envs, dtype=bool)
+    for _ in range(steps):
+        u = np.clip(forward(layers, obs.astype(np.float64))[:, 0], 0.0, venv.config.u_max)
+        if guard:
+            u = np.minimum(u, limit)
+        obs, reward, terminated, truncated, info = venv.step(u)
+        if buffer is not None:
+            buffer.send(u)
+            obs = buffer.observe(obs)
+        limit = np.asarray(info["max_feasible_speed"], dtype=float)
+        cost[running] -= reward[running]
+        saturated += int(np.sum(np.asarray(info["saturated"], dtype=bool) & running))
+        running &= ~(terminated | truncated)
+        if not running.any():
+            break
+    return cost, saturated
