@@ -74,7 +74,8 @@ class OMRPathFollowEnv(gym.Env):
     Table 1 (``omr_gym.scenarios``); ``"paper-literal"`` reads the text literally.  Without a
     scenario: s0 uniform on the path (the first 30 % of an open path) and the error drawn
     uniformly from |x_e| <= 0.4 m, |y_e| <= 0.7 m, |theta_e| <= pi/2.  ``options`` may also
-    give ``"pose"`` (x, y, theta) and ``"s"``.  On ``path="random"`` every reset draws a new
+    give ``"pose"`` (x, y, theta), ``"errors"`` (x_e, y_e, theta_e: the start's path-frame
+    error at s0) and ``"s"``.  On ``path="random"`` every reset draws a new
     curve from the env's generator.
 
     ## Episode End

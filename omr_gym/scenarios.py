@@ -36,7 +36,7 @@ __all__ = [
 #: Half-widths of the uniform random start error: |x_e| <= 0.4 m, |y_e| <= 0.7 m, |theta_e| <= pi/2.
 RANDOM_START = {"x_e": 0.4, "y_e": 0.7, "theta_e": math.pi / 2}
 #: The keys ``reset(options=...)`` accepts.
-RESET_OPTIONS = ("scenario", "pose", "s")
+RESET_OPTIONS = ("scenario", "pose", "errors", "s")
 #: Largest |coordinate| of a pose given to reset, in m (and |theta| in rad, |s| in m): far
 #: beyond any path, still far from overflow (``omr_gym.validation.RANGES``).
 POSE_BOUND = RANGES["reset pose x, y"].high
@@ -93,11 +93,12 @@ SCENARIOS: dict[str, Scenario] = {
 
 
 def check_reset_options(options: dict[str, Any] | None) -> dict[str, Any]:
-    """A validated copy of the reset options (``"pose"`` a float tuple, ``"s"`` a float).
+    """A validated copy of the reset options (``"pose"``, ``"errors"`` float tuples, ``"s"`` a float).
 
     Every bad option raises ``ValueError`` here, before a reset changes anything
     (generator, path or state).  A pose or s beyond +-1e6 (m, m, rad; m) is refused
-    (docs/environment.md, "Ranges"), and so are booleans and complex numbers.
+    (docs/environment.md, "Ranges"), and so are booleans and complex numbers, and
+    ``"errors"`` beside ``"pose"`` or a named scenario (each fixes the start another way).
     """
     if options is not None and not isinstance(options, Mapping):
         raise ValueError(f"reset options must be a dict (keys {RESET_OPTIONS}), got {options!r}")
@@ -115,7 +116,23 @@ def check_reset_options(options: dict[str, Any] | None) -> dict[str, Any]:
         options["s"] = in_range("options['s']", s, "reset s")
     if "pose" in options:
         options["pose"] = _pose(options["pose"])
+    if "errors" in options:
+        if "pose" in options or scenario in SCENARIOS:
+            other = "'pose'" if "pose" in options else f"scenario {scenario!r}"
+            raise ValueError(f"options['errors'] and {other} both fix the start: give one of them")
+        options["errors"] = _errors(options["errors"])
     return options
+
+
+def _errors(value: Any) -> tuple[float, float, float]:
+    """(x_e, y_e, theta_e) in m, m, rad: three finite real numbers (no booleans, no complex numbers) in range."""
+    message = f"options['errors'] must be three finite numbers (x_e, y_e, theta_e), got {value!r}"
+    e = real_array("options['errors']", value, message)
+    if e.shape != (3,):
+        raise ValueError(message)
+    x_e, y_e = (in_range("options['errors']", float(v), "reset errors x_e, y_e") for v in e[:2])
+    theta_e = in_range("options['errors']", float(e[2]), "reset errors theta_e")
+    return x_e, y_e, theta_e
 
 
 def _pose(value: Any) -> tuple[float, float, float]:
@@ -146,7 +163,9 @@ def initial_state(path: Path, rng: np.random.Generator, options: dict[str, Any])
 
     A named scenario fixes it; otherwise s0 and the error are drawn from ``rng`` (the env
     docstring, "Starting State"); ``"pose"`` and ``"s"`` override either (with ``"s"`` alone
-    the random error is drawn around the given s).
+    the random error is drawn around the given s), and ``"errors"`` replaces the drawn error
+    (x_e, y_e, theta_e) at s0.  The draws are made whatever the options, so a seed's stream
+    is the same with and without them.
     """
     scenario = options.get("scenario")
     if scenario in SCENARIOS:
@@ -161,6 +180,8 @@ def initial_state(path: Path, rng: np.random.Generator, options: dict[str, Any])
             s0 = options["s"]
         frame = float_frame(path, s0)
         ex, ey, et = (rng.uniform(-w, w) for w in RANDOM_START.values())
+        if "errors" in options:
+            ex, ey, et = options["errors"]
         pose = pose_from_errors(frame, ex, ey, et, MATH)
     if "s" in options:
         s0 = options["s"]

@@ -261,6 +261,8 @@ RANGES: dict[str, Range] = {
     "reset pose x, y": Range(-LENGTH_BOUND, LENGTH_BOUND, "m", "as the path's coordinates"),
     "reset pose theta": Range(-LENGTH_BOUND, LENGTH_BOUND, "rad", "as the path's angles"),
     "reset s": Range(-LENGTH_BOUND, LENGTH_BOUND, "m", "as the path's coordinates: s keeps 1.2e-10 m"),
+    "reset errors x_e, y_e": Range(-LENGTH_BOUND, LENGTH_BOUND, "m", "as the reset pose"),
+    "reset errors theta_e": Range(-LENGTH_BOUND, LENGTH_BOUND, "rad", "as the reset pose (theta_e is wrapped)"),
 }
 
 

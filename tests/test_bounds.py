@@ -135,10 +135,12 @@ def paths_in_range(draw: Any) -> tuple[Any, Any]:
 
 def reset_options_in_range(closed: bool) -> st.SearchStrategy[dict[str, Any] | None]:
     pose = st.tuples(inside("reset pose x, y"), inside("reset pose x, y"), inside("reset pose theta"))
+    errors = st.tuples(inside("reset errors x_e, y_e"), inside("reset errors x_e, y_e"), inside("reset errors theta_e"))
     options: list[st.SearchStrategy[Any]] = [
         st.none(),
         st.just({"scenario": "paper"}),
         st.fixed_dictionaries({"pose": pose}),
+        st.fixed_dictionaries({"errors": errors}),
     ]
     if closed:  # an open path takes s in [0, L] only
         options.append(st.fixed_dictionaries({"pose": pose, "s": inside("reset s")}))
@@ -306,6 +308,11 @@ CONSTRUCTIONS: dict[str, list[tuple[str, Callable[[Any], Any]]]] = {
         ("options['s']", lambda v: _reset(s=v)),
         ("options['s']", lambda v: OMRPathFollowVectorEnv().reset(options={"s": v})),
     ],
+    "reset errors x_e, y_e": [
+        ("options['errors']", lambda v: _reset(errors=(v, 0.0, 0.0))),
+        ("options['errors']", lambda v: OMRPathFollowVectorEnv().reset(options={"errors": (0.0, v, 0.0)})),
+    ],
+    "reset errors theta_e": [("options['errors']", lambda v: _env().reset(options={"errors": (0.0, 0.0, v)}))],
 }
 
 OUTSIDE = [
@@ -387,6 +394,7 @@ NUMBER_TAKERS: list[tuple[str, Callable[[Any], Any]]] = [
     ("reset pose", lambda v: _env().reset(options={"pose": (0.0, v, 0.0)})),
     ("reset pose theta", lambda v: _reset(pose=(0.0, 0.0, v))),
     ("reset s", lambda v: _env().reset(options={"s": v})),
+    ("reset errors", lambda v: _env().reset(options={"errors": (0.0, v, 0.0)})),
     ("batched reset pose", lambda v: OMRPathFollowVectorEnv(num_envs=2).reset(options={"pose": [v, 0.0, 0.0]})),
     ("action", lambda v: _stepped().step(v)),
     ("action array", lambda v: _stepped().step(np.array([v]))),
