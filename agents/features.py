@@ -12,7 +12,10 @@ passes the observation on unchanged and appends
 times ``gain`` for each of its first ``count`` values e: about gain e / scale for |e| << scale,
 and growing with log |e| above it, so 1e-4, 1e-3 and 1e-2 are inputs about gain log(10) apart
 rather than 0.01 apart.  ``gain = 1 / log(1 + 1 / scale)`` keeps the features within
-[-1, 1] for errors up to 1 m (rad), the range of the other inputs.
+[-1, 1] for errors up to 1 m (rad), the range of the other inputs.  With ``magnitude=True``
+the features are the magnitudes log(1 + |e| / scale) (the sign is in the observation
+itself): "all errors small" is then one half-space of the features, which a single unit
+resolves, where the signed features need a bump in each error.
 The observation space of the env is unchanged (the extractor belongs to the network), so the
 model zip is a policy of the usual ``"extended"`` (or ``"errors"``) observation.
 
@@ -34,7 +37,7 @@ import gymnasium as gym
 import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from omr_gym.validation import positive_float, positive_int
+from omr_gym.validation import boolean, positive_float, positive_int
 
 __all__ = ["DEFAULT_COUNT", "DEFAULT_SCALE", "ErrorLogFeatures", "log_errors"]
 
@@ -44,18 +47,20 @@ DEFAULT_SCALE = 1e-3
 DEFAULT_COUNT = 3
 
 
-def log_errors(errors: Any, scale: Any, xp: Any) -> Any:
+def log_errors(errors: Any, scale: Any, xp: Any, magnitude: bool = False) -> Any:
     """``sign(e) * log1p(|e| / scale)``, element-wise, for NumPy (``xp=np``) or torch (``xp=torch``).
 
     Args:
         errors: The errors e (m or rad), an array or tensor whose last axis matches ``scale``.
         scale: The scale(s) in the errors' units, positive.
         xp: The array module: ``numpy`` or ``torch``.
+        magnitude: ``log1p(|e| / scale)`` without the sign.
 
     Returns:
         The features, dimensionless, same shape as ``errors``.
     """
-    return xp.sign(errors) * xp.log1p(xp.abs(errors) / scale)
+    magnitudes = xp.log1p(xp.abs(errors) / scale)
+    return magnitudes if magnitude else xp.sign(errors) * magnitudes
 
 
 class ErrorLogFeatures(BaseFeaturesExtractor):
@@ -67,6 +72,7 @@ class ErrorLogFeatures(BaseFeaturesExtractor):
         count: How many leading observation values get a log copy (default 3: x_e, y_e,
             theta_e), from 1 to the observation's size.
         gain: The factor on the features (default 1), positive.
+        magnitude: Append the magnitudes ``log1p(|e| / scale)`` instead of the signed features.
 
     Raises:
         ValueError: A space that is not a 1-D Box, a bad ``scale`` or ``count``.
@@ -78,6 +84,7 @@ class ErrorLogFeatures(BaseFeaturesExtractor):
         scale: float = DEFAULT_SCALE,
         count: int = DEFAULT_COUNT,
         gain: float = 1.0,
+        magnitude: bool = False,
     ) -> None:
         if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
             raise ValueError(f"observation_space must be a 1-D Box, got {observation_space!r}")
@@ -89,8 +96,10 @@ class ErrorLogFeatures(BaseFeaturesExtractor):
         self.scale = scale
         self.count = int(count)
         self.gain = gain
+        self.magnitude = boolean("magnitude", magnitude)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
         """The features (B, n + count) of observations (B, n)."""
         flat = observations.flatten(1).float()
-        return torch.cat([flat, self.gain * log_errors(flat[:, : self.count], self.scale, torch)], dim=1)
+        features = log_errors(flat[:, : self.count], self.scale, torch, self.magnitude)
+        return torch.cat([flat, self.gain * features], dim=1)

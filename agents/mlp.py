@@ -33,7 +33,7 @@ __all__ = [
 #: (weight, bias, activation) of one layer of the NumPy forward pass.  The kind ``"log_errors"``
 #: is :class:`agents.features.ErrorLogFeatures`: its "weight" holds the scale of each of the
 #: first k inputs, which it appends as :func:`agents.features.log_errors`, and its "bias" the
-#: gain on each.
+#: gain on each; ``"log_magnitudes"`` is the same with ``magnitude=True``.
 Layer = tuple[np.ndarray, np.ndarray, str]
 
 
@@ -91,10 +91,11 @@ def forward(layers: list[Layer], observation: np.ndarray) -> np.ndarray:
     """
     h = observation
     for w, b, act in layers:
-        if act == "log_errors":
+        if act in ("log_errors", "log_magnitudes"):
             from agents.features import log_errors  # its module imports torch only for the extractor class
 
-            h = np.concatenate([h, b * log_errors(h[..., : w.shape[0]], w, np)], axis=-1)
+            features = log_errors(h[..., : w.shape[0]], w, np, act == "log_magnitudes")
+            h = np.concatenate([h, b * features], axis=-1)
             continue
         h = h @ w.T + b
         if act == "tanh":
@@ -122,7 +123,8 @@ def ppo_layers(model: Any) -> list[Layer]:
     extractor = policy.pi_features_extractor
     if isinstance(extractor, ErrorLogFeatures):
         scales = np.full(extractor.count, extractor.scale)
-        return [(scales, np.full(extractor.count, extractor.gain), "log_errors"), *numpy_mlp(policy)]
+        kind = "log_magnitudes" if extractor.magnitude else "log_errors"
+        return [(scales, np.full(extractor.count, extractor.gain), kind), *numpy_mlp(policy)]
     _check_flatten(extractor)
     return numpy_mlp(policy)
 
