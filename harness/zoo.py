@@ -108,6 +108,22 @@ def eval_env_kwargs_args(algo: str) -> list[str]:
     return ["--eval-env-kwargs", *(f"{key}:{value!r}" for key, value in kwargs.items())] if kwargs else []
 
 
+def _wrapper_classes(wrappers: Any) -> list[Any]:
+    """The classes of an rl-zoo3 ``env_wrapper`` value: an import path, a list of them, or of one-key dicts."""
+    import importlib
+
+    entries = wrappers if isinstance(wrappers, list) else [wrappers] if wrappers else []
+    classes = []
+    for entry in entries:
+        module, _, name = str(next(iter(entry)) if isinstance(entry, dict) else entry).rpartition(".")
+        classes.append(getattr(importlib.import_module(module), name))
+    return classes
+
+
+def _has_wrapper(wrappers: Any, base: type) -> bool:
+    return any(isinstance(cls, type) and issubclass(cls, base) for cls in _wrapper_classes(wrappers))
+
+
 def trains_behind_guard(algo: str) -> bool:
     """Whether the recipe trains behind the wheel-limit guard (its ``env_wrapper`` holds it).
 
@@ -115,7 +131,9 @@ def trains_behind_guard(algo: str) -> bool:
     ``{path: kwargs}``; the recipe trains behind the guard when one of them is
     :class:`omr_gym.guard.WheelLimitGuard` (or a subclass).  Such a policy has learned what
     the guarded robot does, so it is evaluated behind the same guard
-    (``load_agent(..., guard=True)``).
+    (``load_agent(..., guard=True)``).  A recipe behind
+    :class:`omr_gym.guard.FeasibleSpeedAction` keeps the limit by its action space;
+    :func:`load_agent` reads that from the run itself.
 
     Args:
         algo: The recipe's name (:func:`recipe_hyperparams`).
@@ -123,18 +141,9 @@ def trains_behind_guard(algo: str) -> bool:
     Returns:
         True if the recipe's envs are wrapped in the guard.
     """
-    import importlib
-
     from omr_gym.guard import WheelLimitGuard
 
-    wrappers = recipe_hyperparams(algo).get("env_wrapper")
-    entries = wrappers if isinstance(wrappers, list) else [wrappers] if wrappers else []
-    for entry in entries:
-        module, _, name = str(next(iter(entry)) if isinstance(entry, dict) else entry).rpartition(".")
-        wrapper = getattr(importlib.import_module(module), name)
-        if isinstance(wrapper, type) and issubclass(wrapper, WheelLimitGuard):
-            return True
-    return False
+    return _has_wrapper(recipe_hyperparams(algo).get("env_wrapper"), WheelLimitGuard)
 
 
 def _conf_env_kwargs(conf_file: str) -> dict[str, Any]:
@@ -229,7 +238,11 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
     :class:`ObservationNormalizedAgent` with the statistics rl-zoo3 saved at the end of the
     training (``<run>/OMRPathFollow-v0/vecnormalize.pkl``), for the run's final model only:
     rl-zoo3 keeps no statistics of a checkpoint's or of ``best_model.zip``'s time.  Reward
-    normalisation only shapes training and is ignored.
+    normalisation only shapes training and is ignored.  A run trained behind
+    :class:`omr_gym.guard.FeasibleSpeedAction` (its saved ``env_wrapper``) gives a
+    :class:`omr_gym.guard.FeasibleSpeedAgent`, which reads the policy's action relative to
+    the feasible speed as the training env did (within the limit by construction; ``guard``
+    then wraps it in :class:`omr_gym.guard.GuardedAgent`, which changes nothing).
 
     Args:
         model: A zip (the run's ``OMRPathFollow-v0.zip``, ``best_model.zip`` or a checkpoint
@@ -255,9 +268,13 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
     if path.is_dir():
         path = path / f"{ENV_ID}.zip"
     observation = None
+    feasible = False
     config = run / ENV_ID / "config.yml"
     if config.is_file():
+        from omr_gym.guard import FeasibleSpeedAction
+
         saved = dict(yaml.load(config.read_text(), Loader=yaml.UnsafeLoader))
+        feasible = _has_wrapper(saved.get("env_wrapper"), FeasibleSpeedAction)
         kwargs = saved.get("env_kwargs") or {}
         observation = kwargs.get("observation", "errors")
         normalize = saved.get("normalize", False)
@@ -273,8 +290,19 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
             f"{path}: the run normalised observations (VecNormalize) and rl-zoo3 saved their statistics "
             f"for its final model {ENV_ID}.zip only"
         )
-    agent = PolicyAgent.load(path, guard=guard, observation=observation or _observation_of(path), u_max=u_max)
-    return ObservationNormalizedAgent.load(agent, run / ENV_ID / "vecnormalize.pkl") if normalized else agent
+    # A policy trained behind FeasibleSpeedAction acts on the feasible speed (its actions keep
+    # the limit by construction); the guard, asked for, goes outside that mapping.
+    agent: Any = PolicyAgent.load(
+        path, guard=guard and not feasible, observation=observation or _observation_of(path), u_max=u_max
+    )
+    if normalized:
+        agent = ObservationNormalizedAgent.load(agent, run / ENV_ID / "vecnormalize.pkl")
+    if feasible:
+        from omr_gym.guard import FeasibleSpeedAgent, GuardedAgent
+
+        agent = FeasibleSpeedAgent(agent, agent.u_max)
+        agent = GuardedAgent(agent) if guard else agent
+    return agent
 
 
 class ObservationNormalizedAgent:

@@ -8,7 +8,11 @@ is ``u_R = min(u_R, (1 - GUARD_MARGIN) * max_feasible_speed)``, written once her
 - by agents, through :class:`GuardedAgent` (the MPC and the trained policies apply it as
   their last step),
 - by any RL library, through the Gymnasium wrapper :class:`WheelLimitGuard` around the env
-  (and :class:`omr_gym.sb3.SB3WheelLimitGuard` around the SB3 adapter of the batched env).
+  (and :class:`omr_gym.sb3.SB3WheelLimitGuard` around the SB3 adapter of the batched env),
+- as an action space that cannot leave the limit: :class:`FeasibleSpeedAction` maps an
+  action in [-1, 1] onto [0, (1 - GUARD_MARGIN) * max_feasible_speed] (:func:`feasible_speed`),
+  so "at the limit" is the action 1 in every state, and :class:`FeasibleSpeedAgent` acts so
+  with a policy trained behind it.
 
 What it guarantees: the wheel speeds *commanded at the sampling instant* stay within
 q_max, also after the action is cast to float32 (the action space's dtype, which every RL
@@ -43,11 +47,14 @@ from omr_gym.validation import finite_float, non_negative_float
 
 __all__ = [
     "GUARD_MARGIN",
+    "FeasibleSpeedAction",
+    "FeasibleSpeedAgent",
     "GuardedAgent",
     "PlantGuard",
     "PlantGuardedAgent",
     "PlantWheelLimitGuard",
     "WheelLimitGuard",
+    "feasible_speed",
     "guard_speed",
 ]
 
@@ -158,6 +165,102 @@ class WheelLimitGuard(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self.penalty:
             reward = float(reward) - self.penalty * excess
         return obs, reward, terminated, truncated, info
+
+
+# --------------------------------------------------------------------------------------
+# The action relative to the largest feasible speed
+# --------------------------------------------------------------------------------------
+
+
+def feasible_speed(action: float, max_feasible_speed: float, u_max: float) -> float:
+    """u_R (m/s) for an action in [-1, 1] relative to the largest feasible speed.
+
+    ``0.5 (a + 1) (1 - GUARD_MARGIN) max_feasible_speed`` with a clipped to [-1, 1]: -1 is a
+    standstill, 1 the guard's limit (:func:`guard_speed`).  An infinite limit (no wheel turns
+    with u_R) reads as ``u_max``; where the limit exceeds u_max the env's own clip at u_max
+    applies, which is within the limit too.
+    """
+    a = min(max(action, -1.0), 1.0)
+    top = (1.0 - GUARD_MARGIN) * max_feasible_speed if math.isfinite(max_feasible_speed) else u_max
+    return 0.5 * (a + 1.0) * top
+
+
+class FeasibleSpeedAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """A Gymnasium wrapper whose action is u_R relative to the largest feasible speed (:func:`feasible_speed`).
+
+    The action space is ``Box(-1, 1, (1,), float32)`` whatever the env's action scale: -1 is a
+    standstill and 1 the wheel limit at the current state (``info["max_feasible_speed"]``, as
+    :class:`WheelLimitGuard` reads it), so no action commands a wheel over q_max and the
+    policy need not track a limit that changes from state to state (behind
+    :class:`WheelLimitGuard` every action above the limit has the same effect, a plateau on
+    which a policy gradient has no slope).  ``info["action"]`` is the u_R applied (m/s).
+    A NaN or wrongly shaped action goes through to the env, which refuses it.
+    Evaluate a policy trained behind it with :class:`FeasibleSpeedAgent`.
+
+    Args:
+        env: An ``OMRPathFollow-v0`` env (possibly wrapped).
+
+    Raises:
+        ValueError: ``env`` is not ``OMRPathFollow-v0``.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        if not isinstance(getattr(env.unwrapped, "config", None), EnvConfig):
+            raise ValueError(f"FeasibleSpeedAction acts on OMRPathFollow-v0 (it reads its info), got {env.unwrapped!r}")
+        gym.utils.RecordConstructorArgs.__init__(self)
+        super().__init__(env)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self._limit = math.inf
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        """Reset the env and remember the largest feasible speed at the start."""
+        obs, info = self.env.reset(**kwargs)
+        self._limit = float(info["max_feasible_speed"])
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env with u_R = :func:`feasible_speed` of the action."""
+        a = np.asarray(action)
+        if a.size == 1 and a.dtype.kind == "f" and np.all(np.isfinite(a)):
+            cfg = self.env.unwrapped.config  # type: ignore[attr-defined]
+            u = feasible_speed(float(a.reshape(())), self._limit, cfg.u_max)
+            action = np.array([action_from_speed(cfg, u)], dtype=np.float32)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._limit = float(info["max_feasible_speed"])
+        return obs, reward, terminated, truncated, info
+
+
+class FeasibleSpeedAgent:
+    """An agent for a policy trained behind :class:`FeasibleSpeedAction`.
+
+    The wrapped agent (a :class:`agents.policy.PolicyAgent` of such a model, which reads its
+    action a in [-1, 1] as the env's unit scale, u = (a + 1) u_max / 2) has its u_R mapped
+    back to a and then onto the feasible speed: ``feasible_speed(2 u / u_max - 1, limit)``
+    with the limit ``info["max_feasible_speed"]`` at the state the env returned.  Statistics
+    and other attributes of the wrapped agent stay reachable.
+
+    Args:
+        agent: The agent whose act() is the policy's unit-scale speed.
+        u_max: The u_max of that unit scale, m/s (default the env's default, 0.4).
+    """
+
+    def __init__(self, agent: Controller, u_max: float = 0.4) -> None:
+        self.agent = agent
+        self.u_max = finite_float("u_max", u_max)
+        if not self.u_max > 0.0:
+            raise ValueError(f"u_max must be positive, got {u_max!r}")
+
+    def reset(self) -> None:
+        """Reset the wrapped agent."""
+        self.agent.reset()
+
+    def act(self, observation: np.ndarray, info: dict[str, Any]) -> float:
+        """u_R in m/s: the wrapped agent's action read relative to the feasible speed."""
+        a = 2.0 * float(self.agent.act(observation, info)) / self.u_max - 1.0
+        return feasible_speed(a, float(info["max_feasible_speed"]), self.u_max)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.__dict__["agent"], name)
 
 
 # --------------------------------------------------------------------------------------

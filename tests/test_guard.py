@@ -9,7 +9,15 @@ import pytest
 from agents.constant import ConstantSpeedAgent
 from omr_gym import ENV_ID
 from omr_gym.backend import MATH
-from omr_gym.guard import GUARD_MARGIN, GuardedAgent, WheelLimitGuard, guard_speed
+from omr_gym.guard import (
+    GUARD_MARGIN,
+    FeasibleSpeedAction,
+    FeasibleSpeedAgent,
+    GuardedAgent,
+    WheelLimitGuard,
+    feasible_speed,
+    guard_speed,
+)
 from omr_gym.rollout import rollout
 from omr_gym.sb3 import SB3VecEnv, SB3WheelLimitGuard
 from omr_gym.vector_env import OMRPathFollowVectorEnv
@@ -163,3 +171,74 @@ def test_the_guard_passes_gymnasiums_env_checker_and_is_recreated_from_its_spec(
     remade = gym.make(env.spec)
     assert isinstance(remade, WheelLimitGuard) and remade.penalty == 2.5
     assert remade.unwrapped.config.saturation == env.unwrapped.config.saturation
+
+
+# ----------------------------------------------------------------------------- the action relative to the feasible speed
+def test_feasible_speed_maps_the_action_box_onto_zero_to_the_guards_limit():
+    assert feasible_speed(-1.0, 0.3, 0.4) == 0.0
+    assert feasible_speed(1.0, 0.3, 0.4) == pytest.approx(0.3 * (1 - GUARD_MARGIN), rel=0, abs=1e-15)
+    assert feasible_speed(1.0, 0.3, 0.4) == guard_speed(1.0, 0.3, MATH)
+    assert feasible_speed(0.0, 0.3, 0.4) == pytest.approx(0.15 * (1 - GUARD_MARGIN))
+    assert feasible_speed(7.0, 0.3, 0.4) == feasible_speed(1.0, 0.3, 0.4)  # clipped to the box
+    assert feasible_speed(-7.0, 0.3, 0.4) == 0.0
+    assert feasible_speed(1.0, float("inf"), 0.4) == 0.4  # no wheel turns with u_R: u_max
+
+
+@pytest.mark.parametrize("scale", ["unit", "physical"])
+def test_no_action_of_the_feasible_speed_wrapper_commands_a_wheel_over_the_limit(scale):
+    env = FeasibleSpeedAction(gym.make(ENV_ID, path="eight", action_scale=scale, max_episode_steps=400))
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    q_max = env.unwrapped.config.robot.q_max
+    rng = np.random.default_rng(0)
+    _, info = env.reset(seed=0)
+    top = []
+    for k in range(400):
+        # adversarial: the box's edges, far beyond them, and uniform draws
+        a = rng.choice([1.0, 1e6, -1e6, -1.0, float(rng.uniform(-1.0, 1.0))])
+        limit = info["max_feasible_speed"]
+        _, _, terminated, truncated, info = env.step(np.array([a], np.float32))
+        assert np.max(np.abs(info["wheel_speeds_commanded"])) <= q_max, k
+        if a >= 1.0:
+            top.append((info["action"], limit))
+        if terminated or truncated:
+            break
+    assert len(top) > 50
+    for applied, limit in top:  # action 1 is the guard's limit (or u_max, the env's own clip)
+        assert applied == pytest.approx(min((1 - GUARD_MARGIN) * limit, 0.4), rel=1e-6)
+
+
+def test_the_feasible_speed_agent_acts_as_the_wrapper_maps_the_policys_action():
+    class UnitSpeeds:  # what a PolicyAgent of a [-1, 1] policy returns: u = (a + 1) u_max / 2
+        env_observation = "errors"
+
+        def __init__(self, actions):
+            self.actions, self.k = actions, 0
+
+        def reset(self):
+            self.k = 0
+
+        def act(self, obs, info):
+            self.k += 1
+            return (self.actions[self.k - 1] + 1.0) * 0.2
+
+    actions = np.random.default_rng(1).uniform(-1.0, 1.0, 300)
+    wrapped = FeasibleSpeedAction(gym.make(ENV_ID, max_episode_steps=300))
+    wrapped.reset(seed=5)
+    rewards = [wrapped.step(np.array([a], np.float32))[1] for a in actions]
+    episode = rollout(gym.make(ENV_ID, max_episode_steps=300), FeasibleSpeedAgent(UnitSpeeds(actions)), seed=5)
+    np.testing.assert_allclose(-episode.cost, np.sum(rewards), rtol=1e-6)
+    assert episode.metrics.saturated_steps == 0
+
+
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")
+def test_the_feasible_speed_wrapper_passes_the_checks_and_rebuilds_from_its_spec():
+    from gymnasium.utils.env_checker import check_env
+
+    env = FeasibleSpeedAction(gym.make(ENV_ID, observation="extended", action_scale="unit"))
+    check_env(env, skip_render_check=True)
+    rebuilt = gym.make(env.spec)
+    assert isinstance(rebuilt, FeasibleSpeedAction)
+    with pytest.raises(ValueError, match="OMRPathFollow-v0"):
+        FeasibleSpeedAction(gym.make("Pendulum-v1"))
+    with pytest.raises(ValueError, match="u_max must be positive"):
+        FeasibleSpeedAgent(ConstantSpeedAgent(0.1), u_max=0.0)

@@ -215,3 +215,25 @@ def test_a_run_that_normalised_observations_acts_on_raw_ones_through_its_saved_s
     model.save(run / "rl_model_100_steps.zip")
     with pytest.raises(ValueError, match="final model"):
         load_agent(run / "rl_model_100_steps.zip")
+
+
+def test_a_run_behind_the_feasible_speed_action_acts_on_the_feasible_speed(tmp_path):
+    from harness.zoo import load_agent, run_directory, untrained_model
+    from omr_gym.guard import GUARD_MARGIN, FeasibleSpeedAgent, GuardedAgent
+
+    wrappers = ["omr_gym.guard.FeasibleSpeedAction"]
+    model = untrained_model("ppo_guarded", seed=0, log_folder=tmp_path, hyperparams={"env_wrapper": wrappers})
+    run = run_directory(tmp_path, "ppo")
+    model.save(run / f"{ENV_ID}.zip")
+    agent = load_agent(run)
+    assert isinstance(agent, FeasibleSpeedAgent) and not agent.agent.guard
+    assert isinstance(load_agent(run, guard=True), GuardedAgent)
+    env = gym.make(ENV_ID, observation="extended")
+    obs, info = env.reset(seed=3)
+    for _ in range(20):
+        action, _ = model.predict(obs, deterministic=True)
+        a = float(np.clip(action[0], -1.0, 1.0))
+        expected = 0.5 * (a + 1.0) * (1.0 - GUARD_MARGIN) * info["max_feasible_speed"]
+        u = agent.act(obs, info)
+        assert u == pytest.approx(expected, rel=1e-4, abs=1e-6)
+        obs, _, _, _, info = env.step(np.array([u], np.float32))
