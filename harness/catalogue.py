@@ -133,6 +133,8 @@ class AgentSpec:
         entry_point: a controller's factory, ``"module:callable"``.
         factory: a controller's factory passed from Python (in-process runs only).
         guarded: run the agent behind the wheel-limit guard.
+        feasible: a policy trained behind :class:`omr_gym.guard.FeasibleSpeedAction`: its
+            action is read relative to the largest feasible speed (:class:`omr_gym.guard.FeasibleSpeedAgent`).
     """
 
     name: str
@@ -146,6 +148,7 @@ class AgentSpec:
     entry_point: str | None = None
     factory: Any = None
     guarded: bool = False
+    feasible: bool = False
 
     @property
     def label(self) -> str:
@@ -319,4 +322,9 @@ def load_policy(spec: AgentSpec) -> Controller:
 
     if spec.model is None:
         raise ValueError(f"{spec.name} has no model file")
-    return PolicyAgent.load(spec.model, **_zip_reading(spec))
+    agent = PolicyAgent.load(spec.model, **_zip_reading(spec))
+    if spec.feasible:
+        from omr_gym.guard import FeasibleSpeedAgent
+
+        return FeasibleSpeedAgent(agent, agent.u_max)
+    return agent

@@ -59,6 +59,7 @@ from omr_gym.render import _display_available
 __all__ = [
     "ENTRY_POINTS",
     "ObservationNormalizedAgent",
+    "acts_on_feasible_speed",
     "eval_env_kwargs_args",
     "load_agent",
     "main",
@@ -122,6 +123,25 @@ def _wrapper_classes(wrappers: Any) -> list[Any]:
 
 def _has_wrapper(wrappers: Any, base: type) -> bool:
     return any(isinstance(cls, type) and issubclass(cls, base) for cls in _wrapper_classes(wrappers))
+
+
+def acts_on_feasible_speed(model: str | os.PathLike[str]) -> bool:
+    """Whether an rl-zoo3 run's zip (or run folder) was trained behind :class:`omr_gym.guard.FeasibleSpeedAction`.
+
+    rl-zoo3 saves the run's settings beside its zips (``<run>/OMRPathFollow-v0/config.yml``);
+    the run trained so when the saved ``env_wrapper`` holds that wrapper.  A zip outside an
+    rl-zoo3 run folder says nothing (False).
+    """
+    path = Path(model)
+    config = (path if path.is_dir() else path.parent) / ENV_ID / "config.yml"
+    if not config.is_file():
+        return False
+    import yaml  # PyYAML: only rl-zoo3's files are YAML
+
+    from omr_gym.guard import FeasibleSpeedAction
+
+    saved = dict(yaml.load(config.read_text(), Loader=yaml.UnsafeLoader))
+    return _has_wrapper(saved.get("env_wrapper"), FeasibleSpeedAction)
 
 
 def trains_behind_guard(algo: str) -> bool:
@@ -268,13 +288,10 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
     if path.is_dir():
         path = path / f"{ENV_ID}.zip"
     observation = None
-    feasible = False
+    feasible = acts_on_feasible_speed(run)
     config = run / ENV_ID / "config.yml"
     if config.is_file():
-        from omr_gym.guard import FeasibleSpeedAction
-
         saved = dict(yaml.load(config.read_text(), Loader=yaml.UnsafeLoader))
-        feasible = _has_wrapper(saved.get("env_wrapper"), FeasibleSpeedAction)
         kwargs = saved.get("env_kwargs") or {}
         observation = kwargs.get("observation", "errors")
         normalize = saved.get("normalize", False)

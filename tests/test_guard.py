@@ -173,7 +173,7 @@ def test_the_guard_passes_gymnasiums_env_checker_and_is_recreated_from_its_spec(
     assert remade.unwrapped.config.saturation == env.unwrapped.config.saturation
 
 
-# ----------------------------------------------------------------------------- the action relative to the feasible speed
+# ------------------------------------------------------------------------- the action relative to the feasible speed
 def test_feasible_speed_maps_the_action_box_onto_zero_to_the_guards_limit():
     assert feasible_speed(-1.0, 0.3, 0.4) == 0.0
     assert feasible_speed(1.0, 0.3, 0.4) == pytest.approx(0.3 * (1 - GUARD_MARGIN), rel=0, abs=1e-15)

@@ -237,3 +237,30 @@ def test_a_run_behind_the_feasible_speed_action_acts_on_the_feasible_speed(tmp_p
         u = agent.act(obs, info)
         assert u == pytest.approx(expected, rel=1e-4, abs=1e-6)
         obs, _, _, _, info = env.step(np.array([u], np.float32))
+
+
+def test_evaluate_scores_a_zip_of_a_feasible_speed_run_as_that_run_acts(tmp_path):
+    import json
+
+    from cli_signals import run_evaluate
+
+    from agents.policy import PolicyAgent
+    from harness.zoo import load_agent, run_directory, untrained_model
+
+    wrappers = ["omr_gym.guard.FeasibleSpeedAction"]
+    model = untrained_model("ppo_guarded", seed=0, log_folder=tmp_path, hyperparams={"env_wrapper": wrappers})
+    run = run_directory(tmp_path, "ppo")
+    model.save(run / f"{ENV_ID}.zip")
+    out = tmp_path / "out"
+    zip_path = run / f"{ENV_ID}.zip"
+    proc = run_evaluate("--policy", f"mine={zip_path}", "--agents", "MPC15", "--seeds", "3-3", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    mine = json.loads((out / "results.json").read_text())["agents"]["mine"]
+    # The untrained policy's action ~0 is half the feasible speed there, u_ref = 0.2 m/s on the
+    # env's unit scale: the two readings give other episodes.
+    assert mine["saturated_steps"] == 0
+    env = gym.make(ENV_ID, observation="extended", path="eight")
+    expected = rollout(env, load_agent(run), seed=3).cost
+    assert mine["episodes"][0]["episode_cost"] == pytest.approx(expected, rel=1e-9)
+    unit = rollout(env, PolicyAgent.load(run / f"{ENV_ID}.zip"), seed=3).cost
+    assert abs(unit - expected) > 0.1 * expected
