@@ -36,7 +36,9 @@ def _zoo(*args: str, timeout: float, cwd: Path = ROOT) -> subprocess.CompletedPr
 
 @pytest.mark.parametrize("algo", recipes())
 def test_recipe_is_an_rl_zoo3_file_for_the_unit_action_scale(algo):
-    from torch import nn  # noqa: F401 - rl-zoo3 evaluates policy_kwargs with nn in scope
+    import importlib  # noqa: F401 - rl-zoo3 evaluates policy_kwargs with importlib and nn in scope
+
+    from torch import nn  # noqa: F401
 
     path = recipe(algo)
     assert path.name == f"{algo}.yml" and path.is_file()
