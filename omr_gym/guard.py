@@ -104,7 +104,35 @@ class GuardedAgent:
         return getattr(self.__dict__["agent"], name)
 
 
-class WheelLimitGuard(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class _LimitReader(gym.Wrapper):
+    """A wrapper of ``OMRPathFollow-v0`` that keeps the largest feasible speed the env returned last."""
+
+    def __init__(self, env: gym.Env) -> None:
+        if not isinstance(getattr(env.unwrapped, "config", None), EnvConfig):
+            raise ValueError(f"{type(self).__name__} wraps OMRPathFollow-v0 (it reads its info), got {env.unwrapped!r}")
+        super().__init__(env)
+        self._limit = math.inf
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        """Reset the env and remember the largest feasible speed at the start."""
+        obs, info = self.env.reset(**kwargs)
+        self._limit = float(info["max_feasible_speed"])
+        return obs, info
+
+    @staticmethod
+    def _scalar(action: Any) -> float | None:
+        """The action as a float, or None for anything else (NaN, wrong shape): the env refuses those."""
+        a = np.asarray(action)
+        return float(a.reshape(())) if a.size == 1 and a.dtype.kind == "f" and np.all(np.isfinite(a)) else None
+
+    def _step_env(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env and remember the largest feasible speed at the new state."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._limit = float(info["max_feasible_speed"])
+        return obs, reward, terminated, truncated, info
+
+
+class WheelLimitGuard(_LimitReader, gym.utils.RecordConstructorArgs):
     """A Gymnasium wrapper that applies :func:`guard_speed` to every action of the env.
 
     The action is first clipped to the action space (as the env does), then limited by the
@@ -131,36 +159,23 @@ class WheelLimitGuard(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, penalty: float = 0.0) -> None:
-        if not isinstance(getattr(env.unwrapped, "config", None), EnvConfig):
-            raise ValueError(
-                f"WheelLimitGuard guards OMRPathFollow-v0 (it reads info['max_feasible_speed']), got {env.unwrapped!r}"
-            )
         self.penalty = non_negative_float("penalty", penalty)
         # The spec records the penalty, so that gym.make(env.spec) rebuilds the guarded env.
         gym.utils.RecordConstructorArgs.__init__(self, penalty=self.penalty)
         super().__init__(env)
-        self._limit = math.inf
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        """Reset the env and remember the largest feasible speed at the start."""
-        obs, info = self.env.reset(**kwargs)
-        self._limit = float(info["max_feasible_speed"])
-        return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Step the env with the guarded action."""
-        a = np.asarray(action)
+        a = self._scalar(action)
         excess = 0.0
-        if a.size == 1 and a.dtype.kind == "f" and np.all(np.isfinite(a)):
+        if a is not None:
             cfg = self.env.unwrapped.config  # type: ignore[attr-defined]
             low, high = self.action_space.low.item(), self.action_space.high.item()  # type: ignore[attr-defined]
-            u = speed_from_action(cfg, min(max(float(a.reshape(())), low), high))
+            u = speed_from_action(cfg, min(max(a, low), high))
             action = np.array([action_from_speed(cfg, guard_speed(u, self._limit, MATH))], dtype=np.float32)
             if u > self._limit > 0.0:  # the peak wheel is q_max at the limit and scales with u_R
                 excess = cfg.robot.q_max * (u / self._limit - 1.0)
-        # Anything else (NaN, wrong shape) goes through unchanged: the env refuses it.
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self._limit = float(info["max_feasible_speed"])
+        obs, reward, terminated, truncated, info = self._step_env(action)
         info["guard_excess"] = excess
         if self.penalty:
             reward = float(reward) - self.penalty * excess
@@ -185,7 +200,7 @@ def feasible_speed(action: float, max_feasible_speed: float, u_max: float) -> fl
     return 0.5 * (a + 1.0) * top
 
 
-class FeasibleSpeedAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class FeasibleSpeedAction(_LimitReader, gym.utils.RecordConstructorArgs):
     """A Gymnasium wrapper whose action is u_R relative to the largest feasible speed (:func:`feasible_speed`).
 
     The action space is ``Box(-1, 1, (1,), float32)`` whatever the env's action scale: -1 is a
@@ -205,29 +220,17 @@ class FeasibleSpeedAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env) -> None:
-        if not isinstance(getattr(env.unwrapped, "config", None), EnvConfig):
-            raise ValueError(f"FeasibleSpeedAction acts on OMRPathFollow-v0 (it reads its info), got {env.unwrapped!r}")
         gym.utils.RecordConstructorArgs.__init__(self)
         super().__init__(env)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
-        self._limit = math.inf
-
-    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        """Reset the env and remember the largest feasible speed at the start."""
-        obs, info = self.env.reset(**kwargs)
-        self._limit = float(info["max_feasible_speed"])
-        return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Step the env with u_R = :func:`feasible_speed` of the action."""
-        a = np.asarray(action)
-        if a.size == 1 and a.dtype.kind == "f" and np.all(np.isfinite(a)):
+        a = self._scalar(action)
+        if a is not None:
             cfg = self.env.unwrapped.config  # type: ignore[attr-defined]
-            u = feasible_speed(float(a.reshape(())), self._limit, cfg.u_max)
-            action = np.array([action_from_speed(cfg, u)], dtype=np.float32)
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self._limit = float(info["max_feasible_speed"])
-        return obs, reward, terminated, truncated, info
+            action = np.array([action_from_speed(cfg, feasible_speed(a, self._limit, cfg.u_max))], dtype=np.float32)
+        return self._step_env(action)
 
 
 class FeasibleSpeedAgent:

@@ -126,7 +126,7 @@ def test_adapters_refuse_what_they_do_not_adapt():
 
     with pytest.raises(ValueError, match="SB3VecEnv adapts omr_gym's batched env, got SyncVectorEnv"):
         SB3VecEnv(gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync"))
-    with pytest.raises(ValueError, match="WheelLimitGuard guards OMRPathFollow-v0"):
+    with pytest.raises(ValueError, match="WheelLimitGuard wraps OMRPathFollow-v0"):
         WheelLimitGuard(gym.make("Pendulum-v1"))
     with pytest.raises(ValueError, match="num_envs must be a positive integer, got -1"):
         OMRPathFollowVectorEnv(num_envs=-1)
