@@ -132,7 +132,7 @@ def test_the_model_sb3_builds_is_rl_zoo3s_model(name, tmp_path):
     from harness.zoo import untrained_model
 
     ours = sb3(name)
-    theirs = untrained_model(ours.algo, seed=3, log_folder=tmp_path)
+    theirs = untrained_model(ours.name, seed=3, log_folder=tmp_path)  # the recipe itself, not its algorithm's
     model = ours.algorithm(env=ours.make_env(seed=3), seed=3, device="cpu", **ours.model_kwargs)
     mine, zoo = model.policy.state_dict(), theirs.policy.state_dict()
     assert list(mine) == list(zoo)
