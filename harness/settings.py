@@ -44,7 +44,7 @@ from harness.catalogue import (
 )
 from harness.controllers import parse_entry_point, split_name
 from harness.suites import parse_seeds
-from omr_gym import ENV_ID
+from harness.zoo import acts_on_feasible_speed
 from omr_gym.config import EPISODE_SECONDS, PAPER, Observation
 from omr_gym.path_spec import PathKind, UnknownPathError, make_path, parse_path_spec
 from omr_gym.paths import PATH_NAMES
@@ -373,21 +373,12 @@ def _policy_specs(
             raise EvaluationError(f"{option}: {where!r} {what}; --policy takes a Stable-Baselines3 zip")
         variant = _zip_observation(path, observation, option)
         model = str(path.resolve() if absolute else path)
-        feasible = _trained_on_feasible_speed(path)
+        feasible = acts_on_feasible_speed(path)  # a zip of an rl-zoo3 run: its saved env_wrapper
         kind = AgentKind.POLICY.value
         specs.append(
             AgentSpec(name or path.stem, kind, sat, share, model=model, observation=variant, feasible=feasible)
         )
     return specs
-
-
-def _trained_on_feasible_speed(path: FsPath) -> bool:
-    """Whether the zip's rl-zoo3 run trained it behind ``FeasibleSpeedAction`` (``harness.zoo``)."""
-    if not (path.parent / ENV_ID / "config.yml").is_file():
-        return False
-    from harness.zoo import acts_on_feasible_speed  # PyYAML: only an rl-zoo3 run's settings need it
-
-    return acts_on_feasible_speed(path)
 
 
 def _live_spec(agent: Any, observation: str, sat: str, share: float) -> AgentSpec:
