@@ -31,6 +31,8 @@ from harness.files import KEPT_PREFIX, STAGING_PREFIX, OutputDir, PublishError
 HAS_MPC = importlib.util.find_spec("casadi") is not None and shutil.which("gcc") is not None
 HAS_RAY = importlib.util.find_spec("ray") is not None
 HAS_ZOO = importlib.util.find_spec("rl_zoo3") is not None
+#: How long the orphans of a SIGKILLed command line may take to end and remove their files.
+ORPHAN_SECONDS = 30.0
 needs_proc = pytest.mark.skipif(not (HAS_PROC and os.name == "posix"), reason="needs /proc and POSIX signals")
 needs_mpc = pytest.mark.skipif(not HAS_MPC, reason="needs CasADi and gcc (the MPC's compiled model)")
 needs_zoo = pytest.mark.skipif(not HAS_ZOO, reason="needs rl-zoo3 (the [zoo] extra)")
@@ -158,7 +160,12 @@ def test_nothing_outlives_a_killed_evaluate(tmp_path, workers):
     run, _ = evaluate_run(tmp_path, workers, seeds=6)
     run.wait_for(lambda: len(run.workers()) >= workers - 1 and run.compiling(), "the workers compiling")
     run.signal(signal.SIGKILL, group=False)
-    time.sleep(5.0)
+    # Orphans clean up on their own clock: a worker still importing when its parent died (a
+    # few seconds on a loaded machine) removes the folder after its start-up, so the test
+    # polls (bounded) rather than sleeping a fixed time.
+    deadline = time.monotonic() + ORPHAN_SECONDS
+    while (any(run.tmp.iterdir()) or run.workers()) and time.monotonic() < deadline:
+        time.sleep(0.2)
     stopped = run.stopped()
     assert stopped.returncode == -signal.SIGKILL
     assert stopped.alive == [], stopped.describe()
