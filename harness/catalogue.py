@@ -134,7 +134,9 @@ class AgentSpec:
         factory: a controller's factory passed from Python (in-process runs only).
         guarded: run the agent behind the wheel-limit guard.
         feasible: a policy trained behind :class:`omr_gym.guard.FeasibleSpeedAction`: its
-            action is read relative to the largest feasible speed (:class:`omr_gym.guard.FeasibleSpeedAgent`).
+            action is read relative to the largest feasible speed, by
+            :class:`omr_gym.guard.FeasibleSpeedAgent` with these ``(centre, u_ref)``
+            (:func:`harness.zoo.feasible_speed_reading`); None: on the env's action scale.
     """
 
     name: str
@@ -148,7 +150,7 @@ class AgentSpec:
     entry_point: str | None = None
     factory: Any = None
     guarded: bool = False
-    feasible: bool = False
+    feasible: tuple[str, float] | None = None
 
     @property
     def label(self) -> str:
@@ -323,8 +325,9 @@ def load_policy(spec: AgentSpec) -> Controller:
     if spec.model is None:
         raise ValueError(f"{spec.name} has no model file")
     agent = PolicyAgent.load(spec.model, **_zip_reading(spec))
-    if spec.feasible:
+    if spec.feasible is not None:
         from omr_gym.guard import FeasibleSpeedAgent
 
-        return FeasibleSpeedAgent(agent, agent.u_max)
+        centre, u_ref = spec.feasible
+        return FeasibleSpeedAgent(agent, agent.u_max, centre=centre, u_ref=u_ref)
     return agent

@@ -44,7 +44,7 @@ from harness.catalogue import (
 )
 from harness.controllers import parse_entry_point, split_name
 from harness.suites import parse_seeds
-from harness.zoo import acts_on_feasible_speed
+from harness.zoo import feasible_speed_reading
 from omr_gym.config import EPISODE_SECONDS, PAPER, Observation
 from omr_gym.path_spec import PathKind, UnknownPathError, make_path, parse_path_spec
 from omr_gym.paths import PATH_NAMES
@@ -373,7 +373,8 @@ def _policy_specs(
             raise EvaluationError(f"{option}: {where!r} {what}; --policy takes a Stable-Baselines3 zip")
         variant = _zip_observation(path, observation, option)
         model = str(path.resolve() if absolute else path)
-        feasible = acts_on_feasible_speed(path)  # a zip of an rl-zoo3 run: its saved env_wrapper
+        reading = feasible_speed_reading(path)  # a zip of an rl-zoo3 run: its saved env_wrapper
+        feasible = None if reading is None else (reading["centre"], reading["u_ref"])
         kind = AgentKind.POLICY.value
         specs.append(
             AgentSpec(name or path.stem, kind, sat, share, model=model, observation=variant, feasible=feasible)

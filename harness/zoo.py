@@ -61,6 +61,7 @@ __all__ = [
     "ObservationNormalizedAgent",
     "acts_on_feasible_speed",
     "eval_env_kwargs_args",
+    "feasible_speed_reading",
     "load_agent",
     "main",
     "recipe_hyperparams",
@@ -109,39 +110,67 @@ def eval_env_kwargs_args(algo: str) -> list[str]:
     return ["--eval-env-kwargs", *(f"{key}:{value!r}" for key, value in kwargs.items())] if kwargs else []
 
 
-def _wrapper_classes(wrappers: Any) -> list[Any]:
-    """The classes of an rl-zoo3 ``env_wrapper`` value: an import path, a list of them, or of one-key dicts."""
+def _wrappers(wrappers: Any) -> list[tuple[Any, dict[str, Any]]]:
+    """(class, keyword arguments) of each wrapper of an rl-zoo3 ``env_wrapper`` value.
+
+    The value is an import path, a list of them, or of one-key dicts ``{path: kwargs}``.
+    """
     import importlib
 
     entries = wrappers if isinstance(wrappers, list) else [wrappers] if wrappers else []
-    classes = []
+    out = []
     for entry in entries:
-        module, _, name = str(next(iter(entry)) if isinstance(entry, dict) else entry).rpartition(".")
-        classes.append(getattr(importlib.import_module(module), name))
-    return classes
+        key, kwargs = next(iter(entry.items())) if isinstance(entry, dict) else (entry, None)
+        module, _, name = str(key).rpartition(".")
+        out.append((getattr(importlib.import_module(module), name), dict(kwargs or {})))
+    return out
+
+
+def _wrapper_kwargs(wrappers: Any, base: type) -> dict[str, Any] | None:
+    """The keyword arguments of the first wrapper that is ``base`` (or a subclass), or None."""
+    for cls, kwargs in _wrappers(wrappers):
+        if isinstance(cls, type) and issubclass(cls, base):
+            return kwargs
+    return None
 
 
 def _has_wrapper(wrappers: Any, base: type) -> bool:
-    return any(isinstance(cls, type) and issubclass(cls, base) for cls in _wrapper_classes(wrappers))
+    return _wrapper_kwargs(wrappers, base) is not None
+
+
+def feasible_speed_reading(model: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """How an rl-zoo3 run trained behind :class:`omr_gym.guard.FeasibleSpeedAction` reads its action, or None.
+
+    rl-zoo3 saves the run's settings beside its zips (``<run>/OMRPathFollow-v0/config.yml``);
+    the run trained so when the saved ``env_wrapper`` holds that wrapper.  The result is the
+    keyword arguments of :class:`omr_gym.guard.FeasibleSpeedAgent` that act as the training
+    env did: the wrapper's ``centre`` and the training env's ``u_ref``.  A zip outside an
+    rl-zoo3 run folder says nothing (None).
+    """
+    path = Path(model)
+    config = (path if path.is_dir() else path.parent) / ENV_ID / "config.yml"
+    if not config.is_file():
+        return None
+    import yaml  # PyYAML: only rl-zoo3's files are YAML
+
+    from omr_gym.config import make_config
+    from omr_gym.guard import FeasibleSpeedAction
+
+    saved = dict(yaml.load(config.read_text(), Loader=yaml.UnsafeLoader))
+    kwargs = _wrapper_kwargs(saved.get("env_wrapper"), FeasibleSpeedAction)
+    if kwargs is None:
+        return None
+    env_kwargs = saved.get("env_kwargs") or {}
+    u_ref = make_config(**{k: v for k, v in env_kwargs.items() if k == "u_ref"}).u_ref
+    return {"centre": kwargs.get("centre", "half"), "u_ref": u_ref}
 
 
 def acts_on_feasible_speed(model: str | os.PathLike[str]) -> bool:
     """Whether an rl-zoo3 run's zip (or run folder) was trained behind :class:`omr_gym.guard.FeasibleSpeedAction`.
 
-    rl-zoo3 saves the run's settings beside its zips (``<run>/OMRPathFollow-v0/config.yml``);
-    the run trained so when the saved ``env_wrapper`` holds that wrapper.  A zip outside an
-    rl-zoo3 run folder says nothing (False).
+    :func:`feasible_speed_reading` is not None.
     """
-    path = Path(model)
-    config = (path if path.is_dir() else path.parent) / ENV_ID / "config.yml"
-    if not config.is_file():
-        return False
-    import yaml  # PyYAML: only rl-zoo3's files are YAML
-
-    from omr_gym.guard import FeasibleSpeedAction
-
-    saved = dict(yaml.load(config.read_text(), Loader=yaml.UnsafeLoader))
-    return _has_wrapper(saved.get("env_wrapper"), FeasibleSpeedAction)
+    return feasible_speed_reading(model) is not None
 
 
 def trains_behind_guard(algo: str) -> bool:
@@ -288,7 +317,7 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
     if path.is_dir():
         path = path / f"{ENV_ID}.zip"
     observation = None
-    feasible = acts_on_feasible_speed(run)
+    feasible = feasible_speed_reading(run)
     config = run / ENV_ID / "config.yml"
     if config.is_file():
         saved = dict(yaml.load(config.read_text(), Loader=yaml.UnsafeLoader))
@@ -310,14 +339,14 @@ def load_agent(model: str | os.PathLike[str], guard: bool = False, u_max: float 
     # A policy trained behind FeasibleSpeedAction acts on the feasible speed (its actions keep
     # the limit by construction); the guard, asked for, goes outside that mapping.
     agent: Any = PolicyAgent.load(
-        path, guard=guard and not feasible, observation=observation or _observation_of(path), u_max=u_max
+        path, guard=guard and feasible is None, observation=observation or _observation_of(path), u_max=u_max
     )
     if normalized:
         agent = ObservationNormalizedAgent.load(agent, run / ENV_ID / "vecnormalize.pkl")
-    if feasible:
+    if feasible is not None:
         from omr_gym.guard import FeasibleSpeedAgent, GuardedAgent
 
-        agent = FeasibleSpeedAgent(agent, agent.u_max)
+        agent = FeasibleSpeedAgent(agent, agent.u_max, **feasible)
         agent = GuardedAgent(agent) if guard else agent
     return agent
 

@@ -187,17 +187,34 @@ class WheelLimitGuard(_LimitReader, gym.utils.RecordConstructorArgs):
 # --------------------------------------------------------------------------------------
 
 
-def feasible_speed(action: float, max_feasible_speed: float, u_max: float) -> float:
+FEASIBLE_CENTRES = ("half", "reference")
+"""What the action 0 of :func:`feasible_speed` is: half the feasible speed, or u_ref."""
+
+
+def feasible_speed(action: float, max_feasible_speed: float, u_max: float, u_ref: float | None = None) -> float:
     """u_R (m/s) for an action in [-1, 1] relative to the largest feasible speed.
 
-    ``0.5 (a + 1) (1 - GUARD_MARGIN) max_feasible_speed`` with a clipped to [-1, 1]: -1 is a
-    standstill, 1 the guard's limit (:func:`guard_speed`).  An infinite limit (no wheel turns
-    with u_R) reads as ``u_max``; where the limit exceeds u_max the env's own clip at u_max
-    applies, which is within the limit too.
+    Without ``u_ref``: ``0.5 (a + 1) top`` with a clipped to [-1, 1] and ``top = (1 -
+    GUARD_MARGIN) max_feasible_speed``: -1 is a standstill, 0 half the limit and 1 the guard's
+    limit (:func:`guard_speed`).  With ``u_ref``, the action 0 is ``mid = min(u_ref, top)``
+    (u_ref, or the limit where that is lower): [-1, 0] maps linearly onto [0, mid] and [0, 1]
+    onto [mid, top], so an untrained Gaussian policy (mean ~0) drives at u_ref within the
+    limit, as on the env's unit scale.  An infinite limit (no wheel turns with u_R) reads as
+    ``u_max``; where the limit exceeds u_max the env's own clip at u_max applies, which is
+    within the limit too.
     """
     a = min(max(action, -1.0), 1.0)
     top = (1.0 - GUARD_MARGIN) * max_feasible_speed if math.isfinite(max_feasible_speed) else u_max
-    return 0.5 * (a + 1.0) * top
+    if u_ref is None:
+        return 0.5 * (a + 1.0) * top
+    mid = min(u_ref, top)
+    return (a + 1.0) * mid if a <= 0.0 else mid + a * (top - mid)
+
+
+def _centre(centre: str) -> str:
+    if centre not in FEASIBLE_CENTRES:
+        raise ValueError(f"centre must be one of {', '.join(FEASIBLE_CENTRES)}, got {centre!r}")
+    return centre
 
 
 class FeasibleSpeedAction(_LimitReader, gym.utils.RecordConstructorArgs):
@@ -214,13 +231,17 @@ class FeasibleSpeedAction(_LimitReader, gym.utils.RecordConstructorArgs):
 
     Args:
         env: An ``OMRPathFollow-v0`` env (possibly wrapped).
+        centre: What the action 0 is: ``"half"`` the feasible speed, or ``"reference"``: the
+            env's u_ref (the limit where that is lower), :func:`feasible_speed`.
 
     Raises:
-        ValueError: ``env`` is not ``OMRPathFollow-v0``.
+        ValueError: ``env`` is not ``OMRPathFollow-v0``, or ``centre`` is not one of
+            :data:`FEASIBLE_CENTRES`.
     """
 
-    def __init__(self, env: gym.Env) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self)
+    def __init__(self, env: gym.Env, centre: str = "half") -> None:
+        self.centre = _centre(centre)
+        gym.utils.RecordConstructorArgs.__init__(self, centre=centre)
         super().__init__(env)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
 
@@ -229,7 +250,9 @@ class FeasibleSpeedAction(_LimitReader, gym.utils.RecordConstructorArgs):
         a = self._scalar(action)
         if a is not None:
             cfg = self.env.unwrapped.config  # type: ignore[attr-defined]
-            action = np.array([action_from_speed(cfg, feasible_speed(a, self._limit, cfg.u_max))], dtype=np.float32)
+            u_ref = cfg.u_ref if self.centre == "reference" else None
+            u = feasible_speed(a, self._limit, cfg.u_max, u_ref)
+            action = np.array([action_from_speed(cfg, u)], dtype=np.float32)
         return self._step_env(action)
 
 
@@ -245,13 +268,24 @@ class FeasibleSpeedAgent:
     Args:
         agent: The agent whose act() is the policy's unit-scale speed.
         u_max: The u_max of that unit scale, m/s (default the env's default, 0.4).
+        centre: The training wrapper's ``centre`` (:class:`FeasibleSpeedAction`).
+        u_ref: The u_ref of the env the policy was trained on, m/s (read with ``centre``
+            ``"reference"`` only; default the env's default, 0.2).
+
+    Raises:
+        ValueError: ``u_max`` or ``u_ref`` is not positive, or ``centre`` is unknown.
     """
 
-    def __init__(self, agent: Controller, u_max: float = 0.4) -> None:
+    def __init__(
+        self, agent: Controller, u_max: float = 0.4, centre: str = "half", u_ref: float = EnvConfig.u_ref
+    ) -> None:
         self.agent = agent
         self.u_max = finite_float("u_max", u_max)
-        if not self.u_max > 0.0:
-            raise ValueError(f"u_max must be positive, got {u_max!r}")
+        self.u_ref = finite_float("u_ref", u_ref)
+        self.centre = _centre(centre)
+        for name, value in (("u_max", self.u_max), ("u_ref", self.u_ref)):
+            if not value > 0.0:
+                raise ValueError(f"{name} must be positive, got {value!r}")
 
     def reset(self) -> None:
         """Reset the wrapped agent."""
@@ -260,7 +294,8 @@ class FeasibleSpeedAgent:
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> float:
         """u_R in m/s: the wrapped agent's action read relative to the feasible speed."""
         a = 2.0 * float(self.agent.act(observation, info)) / self.u_max - 1.0
-        return feasible_speed(a, float(info["max_feasible_speed"]), self.u_max)
+        u_ref = self.u_ref if self.centre == "reference" else None
+        return feasible_speed(a, float(info["max_feasible_speed"]), self.u_max, u_ref)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.__dict__["agent"], name)

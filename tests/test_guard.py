@@ -184,9 +184,30 @@ def test_feasible_speed_maps_the_action_box_onto_zero_to_the_guards_limit():
     assert feasible_speed(1.0, float("inf"), 0.4) == 0.4  # no wheel turns with u_R: u_max
 
 
-@pytest.mark.parametrize("scale", ["unit", "physical"])
-def test_no_action_of_the_feasible_speed_wrapper_commands_a_wheel_over_the_limit(scale):
-    env = FeasibleSpeedAction(gym.make(ENV_ID, path="eight", action_scale=scale, max_episode_steps=400))
+def test_feasible_speed_centred_on_the_reference_maps_zero_to_u_ref_within_the_limit():
+    top = 0.3 * (1 - GUARD_MARGIN)
+    assert feasible_speed(0.0, 0.3, 0.4, u_ref=0.2) == 0.2
+    assert feasible_speed(-1.0, 0.3, 0.4, u_ref=0.2) == 0.0
+    assert feasible_speed(1.0, 0.3, 0.4, u_ref=0.2) == pytest.approx(top, rel=0, abs=1e-15)
+    assert feasible_speed(-0.5, 0.3, 0.4, u_ref=0.2) == pytest.approx(0.1)
+    assert feasible_speed(0.5, 0.3, 0.4, u_ref=0.2) == pytest.approx(0.5 * (0.2 + top))
+    assert feasible_speed(9.0, 0.3, 0.4, u_ref=0.2) == feasible_speed(1.0, 0.3, 0.4, u_ref=0.2)
+    # a limit below u_ref: the action 0 is already the limit, and nothing exceeds it
+    assert feasible_speed(0.0, 0.15, 0.4, u_ref=0.2) == feasible_speed(1.0, 0.15, 0.4, u_ref=0.2)
+    assert feasible_speed(-1.0, 0.15, 0.4, u_ref=0.2) == 0.0
+    assert feasible_speed(0.0, float("inf"), 0.4, u_ref=0.2) == 0.2
+    assert feasible_speed(1.0, float("inf"), 0.4, u_ref=0.2) == 0.4
+    # monotone and continuous across the kink at 0, below the guard's limit everywhere
+    for limit in (0.05, 0.19, 0.2, 0.21, 0.33):
+        a = np.linspace(-1.0, 1.0, 2001)
+        u = np.array([feasible_speed(float(x), limit, 0.4, u_ref=0.2) for x in a])
+        assert np.all(np.diff(u) >= 0.0) and np.max(np.abs(np.diff(u))) < 2e-3 * limit
+        assert np.all(u <= guard_speed(1.0, limit, MATH) + 1e-15)
+
+
+@pytest.mark.parametrize("scale, centre", [("unit", "half"), ("physical", "half"), ("unit", "reference")])
+def test_no_action_of_the_feasible_speed_wrapper_commands_a_wheel_over_the_limit(scale, centre):
+    env = FeasibleSpeedAction(gym.make(ENV_ID, path="eight", action_scale=scale, max_episode_steps=400), centre=centre)
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
     q_max = env.unwrapped.config.robot.q_max
     rng = np.random.default_rng(0)
@@ -207,7 +228,8 @@ def test_no_action_of_the_feasible_speed_wrapper_commands_a_wheel_over_the_limit
         assert applied == pytest.approx(min((1 - GUARD_MARGIN) * limit, 0.4), rel=1e-6)
 
 
-def test_the_feasible_speed_agent_acts_as_the_wrapper_maps_the_policys_action():
+@pytest.mark.parametrize("centre", ["half", "reference"])
+def test_the_feasible_speed_agent_acts_as_the_wrapper_maps_the_policys_action(centre):
     class UnitSpeeds:  # what a PolicyAgent of a [-1, 1] policy returns: u = (a + 1) u_max / 2
         env_observation = "errors"
 
@@ -222,12 +244,16 @@ def test_the_feasible_speed_agent_acts_as_the_wrapper_maps_the_policys_action():
             return (self.actions[self.k - 1] + 1.0) * 0.2
 
     actions = np.random.default_rng(1).uniform(-1.0, 1.0, 300)
-    wrapped = FeasibleSpeedAction(gym.make(ENV_ID, max_episode_steps=300))
+    wrapped = FeasibleSpeedAction(gym.make(ENV_ID, max_episode_steps=300, u_ref=0.15), centre=centre)
     wrapped.reset(seed=5)
     rewards = [wrapped.step(np.array([a], np.float32))[1] for a in actions]
-    episode = rollout(gym.make(ENV_ID, max_episode_steps=300), FeasibleSpeedAgent(UnitSpeeds(actions)), seed=5)
+    env = gym.make(ENV_ID, max_episode_steps=300, u_ref=0.15)
+    episode = rollout(env, FeasibleSpeedAgent(UnitSpeeds(actions), centre=centre, u_ref=0.15), seed=5)
     np.testing.assert_allclose(-episode.cost, np.sum(rewards), rtol=1e-6)
     assert episode.metrics.saturated_steps == 0
+    other = "half" if centre == "reference" else "reference"  # the other reading is another episode
+    wrong = rollout(env, FeasibleSpeedAgent(UnitSpeeds(actions), centre=other, u_ref=0.15), seed=5)
+    assert abs(wrong.cost - episode.cost) > 1e-3 * episode.cost
 
 
 @pytest.mark.filterwarnings("ignore:.*different from the unwrapped version")
@@ -237,8 +263,16 @@ def test_the_feasible_speed_wrapper_passes_the_checks_and_rebuilds_from_its_spec
     env = FeasibleSpeedAction(gym.make(ENV_ID, observation="extended", action_scale="unit"))
     check_env(env, skip_render_check=True)
     rebuilt = gym.make(env.spec)
-    assert isinstance(rebuilt, FeasibleSpeedAction)
+    assert isinstance(rebuilt, FeasibleSpeedAction) and rebuilt.centre == "half"
+    centred = gym.make(FeasibleSpeedAction(gym.make(ENV_ID), centre="reference").spec)
+    assert isinstance(centred, FeasibleSpeedAction) and centred.centre == "reference"
     with pytest.raises(ValueError, match="OMRPathFollow-v0"):
         FeasibleSpeedAction(gym.make("Pendulum-v1"))
+    with pytest.raises(ValueError, match="centre must be one of half, reference, got 'middle'"):
+        FeasibleSpeedAction(gym.make(ENV_ID), centre="middle")
     with pytest.raises(ValueError, match="u_max must be positive"):
         FeasibleSpeedAgent(ConstantSpeedAgent(0.1), u_max=0.0)
+    with pytest.raises(ValueError, match="u_ref must be positive"):
+        FeasibleSpeedAgent(ConstantSpeedAgent(0.1), u_ref=-0.1)
+    with pytest.raises(ValueError, match="centre must be one of"):
+        FeasibleSpeedAgent(ConstantSpeedAgent(0.1), centre="ref")

@@ -219,37 +219,44 @@ def test_a_run_that_normalised_observations_acts_on_raw_ones_through_its_saved_s
         load_agent(run / "rl_model_100_steps.zip")
 
 
-def test_a_run_behind_the_feasible_speed_action_acts_on_the_feasible_speed(tmp_path):
-    from harness.zoo import load_agent, run_directory, untrained_model
-    from omr_gym.guard import GUARD_MARGIN, FeasibleSpeedAgent, GuardedAgent
+@pytest.mark.parametrize("centre", [None, "half", "reference"])
+def test_a_run_behind_the_feasible_speed_action_acts_on_the_feasible_speed(tmp_path, centre):
+    from harness.zoo import feasible_speed_reading, load_agent, recipe_hyperparams, run_directory, untrained_model
+    from omr_gym.guard import FeasibleSpeedAgent, GuardedAgent, feasible_speed
 
-    wrappers = ["omr_gym.guard.FeasibleSpeedAction"]
-    model = untrained_model("ppo_guarded", seed=0, log_folder=tmp_path, hyperparams={"env_wrapper": wrappers})
+    name = "omr_gym.guard.FeasibleSpeedAction"
+    wrappers = [name if centre is None else {name: {"centre": centre}}]
+    kwargs = {**recipe_hyperparams("ppo_guarded")["env_kwargs"], "u_ref": 0.15}  # the run's own u_ref is read
+    hyperparams = {"env_wrapper": wrappers, "env_kwargs": kwargs}
+    model = untrained_model("ppo_guarded", seed=0, log_folder=tmp_path, hyperparams=hyperparams)
     run = run_directory(tmp_path, "ppo")
     model.save(run / f"{ENV_ID}.zip")
+    assert feasible_speed_reading(run) == {"centre": centre or "half", "u_ref": 0.15}
     agent = load_agent(run)
     assert isinstance(agent, FeasibleSpeedAgent) and not agent.agent.guard
     assert isinstance(load_agent(run, guard=True), GuardedAgent)
-    env = gym.make(ENV_ID, observation="extended")
+    env = gym.make(ENV_ID, observation="extended", u_ref=0.15)
     obs, info = env.reset(seed=3)
+    u_ref = 0.15 if centre == "reference" else None
     for _ in range(20):
         action, _ = model.predict(obs, deterministic=True)
-        a = float(np.clip(action[0], -1.0, 1.0))
-        expected = 0.5 * (a + 1.0) * (1.0 - GUARD_MARGIN) * info["max_feasible_speed"]
+        expected = feasible_speed(float(action[0]), info["max_feasible_speed"], 0.4, u_ref)
         u = agent.act(obs, info)
         assert u == pytest.approx(expected, rel=1e-4, abs=1e-6)
         obs, _, _, _, info = env.step(np.array([u], np.float32))
 
 
-def test_evaluate_scores_a_zip_of_a_feasible_speed_run_as_that_run_acts(tmp_path):
+@pytest.mark.parametrize("centre", ["half", "reference"])
+def test_evaluate_scores_a_zip_of_a_feasible_speed_run_as_that_run_acts(tmp_path, centre):
     import json
 
     from cli_signals import run_evaluate
 
     from agents.policy import PolicyAgent
     from harness.zoo import load_agent, run_directory, untrained_model
+    from omr_gym.guard import FeasibleSpeedAgent
 
-    wrappers = ["omr_gym.guard.FeasibleSpeedAction"]
+    wrappers = [{"omr_gym.guard.FeasibleSpeedAction": {"centre": centre}}]
     model = untrained_model("ppo_guarded", seed=0, log_folder=tmp_path, hyperparams={"env_wrapper": wrappers})
     run = run_directory(tmp_path, "ppo")
     model.save(run / f"{ENV_ID}.zip")
@@ -258,11 +265,13 @@ def test_evaluate_scores_a_zip_of_a_feasible_speed_run_as_that_run_acts(tmp_path
     proc = run_evaluate("--policy", f"mine={zip_path}", "--agents", "MPC15", "--seeds", "3-3", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     mine = json.loads((out / "results.json").read_text())["agents"]["mine"]
-    # The untrained policy's action ~0 is half the feasible speed there, u_ref = 0.2 m/s on the
-    # env's unit scale: the two readings give other episodes.
+    # The untrained policy's action ~0 is half the feasible speed, or u_ref (the limit where
+    # lower) with the centre "reference"; u_ref = 0.2 m/s on the env's unit scale.
     assert mine["saturated_steps"] == 0
     env = gym.make(ENV_ID, observation="extended", path="eight")
     expected = rollout(env, load_agent(run), seed=3).cost
     assert mine["episodes"][0]["episode_cost"] == pytest.approx(expected, rel=1e-9)
-    unit = rollout(env, PolicyAgent.load(run / f"{ENV_ID}.zip"), seed=3).cost
-    assert abs(unit - expected) > 0.1 * expected
+    # Another reading (the env's unit scale; the other centre) gives another episode.
+    policy = PolicyAgent.load(run / f"{ENV_ID}.zip")
+    other = policy if centre == "half" else FeasibleSpeedAgent(policy, centre="half")
+    assert abs(rollout(env, other, seed=3).cost - expected) > 0.1 * expected
