@@ -5,6 +5,7 @@
     python benchmarks/baselines.py --no-train            # tabulate what results.json holds
     python benchmarks/baselines.py --no-train --results A/results.json B/results.json  # two streams' runs
     python benchmarks/baselines.py --algos ppo --only-seeds 4000 5000 --out runs/baselines-ppo-45  # a second stream
+    python benchmarks/baselines.py --algos ppo_feasible_vf256 --select validation  # rate each run's validated choice
 
 Writes ``<out>/results.json`` (kept between calls: runs already there are not repeated),
 ``docs/figures/baselines_learning_curves.png`` and the tables' Markdown on stdout (paste them
@@ -38,6 +39,30 @@ def _digest(algo: str, args: argparse.Namespace) -> str:
 
     protocol = f"evaluations={args.evaluations},episodes={args.eval_episodes}".encode()
     return hashlib.sha256(recipe(algo).read_bytes() + protocol).hexdigest()[:12]
+
+
+def _select(folder: str | os.PathLike[str], guard: bool) -> dict:
+    """The run's model with the lowest validation cost, evaluated as the tables rate a model.
+
+    ``validation``: each candidate's (env steps, zip, mean validation cost); ``model``: the one
+    chosen; ``final`` / ``guarded`` (/ ``raw`` behind the guard): its evaluations on the paper
+    scenario and the held-out starts; ``validation_s``: the wall time of it all.
+    """
+    import time
+
+    from harness.baselines import evaluate_controller, select_on_validation, validation_costs
+    from harness.zoo import load_agent
+
+    start = time.perf_counter()
+    costs = validation_costs(folder, guard=guard)
+    model = Path(folder) / select_on_validation(costs)
+    final = evaluate_controller(load_agent(model, guard=guard))
+    out = {"validation": [list(c) for c in costs], "model": model.name, "final": final}
+    out["guarded"] = final if guard else evaluate_controller(load_agent(model, guard=True))
+    if guard:
+        out["raw"] = evaluate_controller(load_agent(model, guard=False))
+    out["validation_s"] = time.perf_counter() - start
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -107,7 +132,17 @@ def main(argv: list[str] | None = None) -> int:
         help=f"validations per run, the table then evaluates the best (0: none, the last model; e.g. {EVALUATIONS})",
     )
     parser.add_argument("--eval-episodes", type=positive_int, default=EVAL_EPISODES, help="episodes per validation")
+    parser.add_argument(
+        "--select",
+        choices=["last", "validation"],
+        default="last",
+        help="the model the tables rate: the last one (or rl-zoo3's best with --evaluations), or the checkpoint "
+        "or last model with the lowest cost on the validation starts (harness.baselines.validation_costs: the "
+        "held-out suite's paths with reset seeds 400000-400019); a run already trained is validated, not retrained",
+    )
     args = parser.parse_args(argv)
+    if args.select == "validation" and args.evaluations:
+        parser.error("--select validation chooses among the checkpoints itself: it does not take --evaluations")
     if args.results is not None and not args.no_train:
         parser.error("--results reads results files for the table only: it needs --no-train")
     if args.seeds < 1:
@@ -126,12 +161,21 @@ def main(argv: list[str] | None = None) -> int:
     reference = cached_mpc_reference(args.out / "mpc15.json")
     store = args.out / "results.json"
     rows = merged if merged is not None else json.loads(store.read_text()) if store.is_file() else []
+    select = args.select == "validation"
     for algo in args.algos:
         digest = _digest(algo, args)  # a changed recipe or validation trains again
         for seed in seeds:
             steps = budgets[algo]
-            if any(r["algo"] == algo and r["seed"] == seed and r["steps"] == steps and r.get("recipe") == digest
-                   for r in rows):  # fmt: skip
+            done = [r for r in rows if r["algo"] == algo and r["seed"] == seed and r["steps"] == steps
+                    and r.get("recipe") == digest]  # fmt: skip
+            if done and select and "selected" not in done[0]:
+                if args.no_train:
+                    print(f"not validated: {algo} seed {seed} for {steps} steps", flush=True)
+                    continue
+                print(f"validating {algo} seed {seed}", flush=True)
+                done[0]["selected"] = _select(done[0]["folder"], done[0]["guard"])
+                store.write_text(json.dumps(rows, indent=1))
+            if done:
                 continue
             if args.no_train:
                 print(f"missing: {algo} seed {seed} for {steps} steps", flush=True)
@@ -163,12 +207,16 @@ def main(argv: list[str] | None = None) -> int:
                          "cpu_time_s": run.cpu_time_s,
                          "recipe": digest, "curve": curve, "final": final, "last": last, "guarded": guarded,
                          "guard": guard, **extra, "model": model.name, "folder": str(run.folder)})  # fmt: skip
+            if select:
+                rows[-1]["selected"] = _select(run.folder, guard)
             store.write_text(json.dumps(rows, indent=1))
     digests = {algo: _digest(algo, args) for algo in args.algos}
     selected = [
         r for r in rows
         if r["algo"] in args.algos and r["steps"] == budgets[r["algo"]] and r.get("recipe") == digests[r["algo"]]
     ]  # fmt: skip
+    if select:  # the tables rate each run's model chosen on the validation starts
+        selected = [{**r, **r["selected"]} for r in selected if "selected" in r]
     print("Within the wheel limit:\n")
     print(ranking_table(selected, reference, within_limit=True))
     print("\nRaw:\n")

@@ -43,7 +43,7 @@ from agents.constant import ConstantSpeedAgent
 from agents.tied import start_tied
 from harness.ranking import RAW_NOTE, WITHIN_LIMIT_NOTE, Standing, rank
 from harness.signals import STOP_SIGNALS
-from harness.suites import HELD_OUT_PATHS, HELD_OUT_SEEDS
+from harness.suites import HELD_OUT_PATHS, HELD_OUT_SEEDS, VALIDATION_SEED
 from harness.zoo import eval_env_kwargs_args, run_directory
 from omr_gym import ENV_ID
 from omr_gym.guard import GuardedAgent
@@ -55,6 +55,7 @@ __all__ = [
     "EVAL_EPISODES",
     "HELD_OUT_PATHS",
     "HELD_OUT_SEEDS",
+    "VALIDATION_SEEDS",
     "Run",
     "breaks_limit",
     "cached_mpc_reference",
@@ -70,10 +71,12 @@ __all__ = [
     "run_tied",
     "saturated_fraction",
     "seed_table",
+    "select_on_validation",
     "selected_model",
     "table",
     "train",
     "train_seed",
+    "validation_costs",
 ]
 
 #: The observation variant the shipped recipes train on.
@@ -84,6 +87,9 @@ POLL_SECONDS = 0.5
 EVAL_EPISODES = 20
 #: Validations per run in ``benchmarks/baselines.py`` (``--eval-freq`` = budget / this).
 EVALUATIONS = 12
+#: The reset seeds of checkpoint selection (:func:`validation_costs`), on each held-out path:
+#: as many starts as the held-out suite, never one of its starts nor a training reset.
+VALIDATION_SEEDS: tuple[int, ...] = tuple(range(VALIDATION_SEED, VALIDATION_SEED + len(HELD_OUT_SEEDS)))
 
 
 def train_seed(index: int) -> int:
@@ -306,6 +312,50 @@ def selected_model(folder: str | os.PathLike[str]) -> Path:
     """
     best = Path(folder) / "best_model.zip"
     return best if best.is_file() else Path(folder) / f"{ENV_ID}.zip"
+
+
+def validation_costs(
+    folder: str | os.PathLike[str],
+    guard: bool = False,
+    *,
+    paths: Sequence[str] = HELD_OUT_PATHS,
+    seeds: Sequence[int] = VALIDATION_SEEDS,
+) -> list[tuple[int, str, float]]:
+    """The mean episode cost on the validation starts of each checkpoint and of the final model.
+
+    The starts are those of the held-out suite with other reset seeds (:data:`VALIDATION_SEEDS`:
+    the same paths, 1200-step episodes and cost, no start in common), so a model chosen on them
+    is rated on the held-out starts without having been chosen there.
+
+    Args:
+        folder: The run folder (its ``rl_model_<n>_steps.zip`` and ``OMRPathFollow-v0.zip``).
+        guard: Evaluate behind the wheel-limit guard (a recipe that trains behind it).
+        paths: The validation paths.
+        seeds: The validation reset seeds.
+
+    Returns:
+        (env steps, zip file name, mean episode cost), by steps; the last model comes last,
+        labelled with the last checkpoint's steps (SB3 saves that checkpoint during the last
+        rollout, before the last update, so the two differ).
+    """
+    from harness.zoo import load_agent
+
+    found = checkpoints(folder)
+    last = found[-1][0] if found else 0  # the last model: after the last checkpoint
+    out = []
+    for steps, model in [*found, (last, Path(folder) / f"{ENV_ID}.zip")]:
+        result = evaluate_controller(load_agent(model, guard=guard), paths=paths, seeds=seeds, paper=False)
+        costs = [c for path in paths for c in result["held_out"][path]["cost"]]
+        out.append((steps, model.name, float(np.mean(costs))))
+    return out
+
+
+def select_on_validation(costs: Sequence[Sequence[Any]]) -> str:
+    """The zip with the lowest validation cost (:func:`validation_costs`); a tie goes to the later model."""
+    if not costs:
+        raise ValueError("no validated model to select from")
+    best = min(range(len(costs)), key=lambda i: (costs[i][2], -i))
+    return str(costs[best][1])
 
 
 def checkpoints(folder: str | os.PathLike[str]) -> list[tuple[int, Path]]:

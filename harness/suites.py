@@ -40,6 +40,7 @@ __all__ = [
     "ROBUSTNESS_SEEDS",
     "SUITES",
     "SUITE_CHOICES",
+    "VALIDATION_SEED",
     "Suite",
     "parse_seeds",
     "seeds_text",
@@ -49,6 +50,10 @@ __all__ = [
 #: The paths of the held-out evaluation and its reset seeds (never a training reset seed).
 HELD_OUT_PATHS: tuple[str, ...] = ("eight", "circle", "random")
 HELD_OUT_SEEDS: tuple[int, ...] = tuple(range(20))
+#: The first reset seed of the validation starts (model selection; never an evaluation start):
+#: train.py's PPO validation (harness.validation_set) and the rl-zoo3 runs' checkpoint
+#: selection (harness.baselines.VALIDATION_SEEDS) draw from here up.
+VALIDATION_SEED = 400_000
 #: The robustness table's paths and reset seeds (docs/robustness.md).
 ROBUSTNESS_PATHS: tuple[str, ...] = ("eight", "random")
 ROBUSTNESS_SEEDS: tuple[int, ...] = tuple(range(50))

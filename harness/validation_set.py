@@ -26,13 +26,12 @@ import numpy as np
 
 from agents.bc import make_path_spec
 from agents.mlp import forward, numpy_mlp
+from harness.suites import VALIDATION_SEED
 from harness.train_options import TrainOptions, path_counts
 from omr_gym.history import HistoryBuffer, design_values
 from omr_gym.vector_env import OMRPathFollowVectorEnv
 
 __all__ = ["VALIDATION_SEED", "validation_cost"]
-
-VALIDATION_SEED = 400_000
 
 
 def _far_indices(episodes: int, far_share: float) -> np.ndarray:

@@ -218,6 +218,11 @@ def test_the_script_tabulates_the_runs_of_several_results_files_without_training
     assert "missing: sac seed 2000 for 100 steps" in done.stdout
     # The summary: the mean ± std of the paper ratio over the seeds of both files.
     assert "| PPO | 2 (1000, 2000) | 100 | 7 ± 0 s | 1.000 ± 0.100 |" in done.stdout
+    # Rated on the validation starts' choice: a run not validated yet is named, not rated.
+    validated = _script(*common, "--results", str(ppo), str(sac), "--select", "validation", cwd=tmp_path)
+    assert validated.returncode == 0, validated.stderr
+    assert "not validated: ppo seed 1000 for 100 steps" in validated.stdout
+    assert not [line for line in validated.stdout.splitlines() if line.startswith("| PPO | 1000")]
     assert (tmp_path / "curves.png").is_file() and not (out / "results.json").exists()  # nothing written
     only = _script(*common, "--only-seeds", "2000", "3000", "--results", str(ppo), str(sac), cwd=tmp_path)
     assert only.returncode == 0, only.stderr
@@ -235,6 +240,56 @@ def test_the_script_tabulates_the_runs_of_several_results_files_without_training
             "--only-seeds takes the table's rl-zoo3 seeds (1000, 2000, ...), got 1500",
         ),
         (["--no-train", "--only-seeds", "0"], "got 0"),
+        (["--select", "validation", "--evaluations", "3"], "--select validation chooses among the checkpoints"),
     ):
         refused = _script(*args, "--out", str(out), cwd=tmp_path)
         assert refused.returncode == 2 and message in refused.stderr, refused.stderr
+
+
+# ------------------------------------------------------------------ checkpoint selection on the validation starts
+def test_the_validation_starts_are_the_held_out_suites_with_other_seeds():
+    from harness.baselines import VALIDATION_SEEDS
+    from harness.suites import HELD_OUT_SEEDS, SUITES
+
+    assert len(VALIDATION_SEEDS) == len(HELD_OUT_SEEDS) == 20
+    evaluated = {seed for s in SUITES.values() for seed in s.seeds}
+    assert not evaluated & set(VALIDATION_SEEDS)
+    assert not {train_seed(i) + k for i in range(5) for k in range(16)} & set(VALIDATION_SEEDS)
+
+
+def test_selection_takes_the_lowest_validation_cost_and_the_later_model_of_a_tie():
+    from harness.baselines import select_on_validation
+
+    costs = [(400, "rl_model_400_steps.zip", 3.0), (800, "rl_model_800_steps.zip", 2.0), (800, "last.zip", 2.5)]
+    assert select_on_validation(costs) == "rl_model_800_steps.zip"
+    assert select_on_validation([*costs[:2], (800, "last.zip", 2.0)]) == "last.zip"
+    with pytest.raises(ValueError, match="no validated model"):
+        select_on_validation([])
+
+
+def test_validation_costs_rate_every_checkpoint_and_the_last_model_on_the_validation_starts(tmp_path):
+    import gymnasium as gym
+    import numpy as np
+
+    from harness.baselines import select_on_validation, validation_costs
+    from harness.zoo import load_agent, run_directory, untrained_model
+    from omr_gym import ENV_ID, rollout
+
+    run = None
+    for k, name in enumerate(["rl_model_100_steps.zip", "rl_model_200_steps.zip", f"{ENV_ID}.zip"]):
+        model = untrained_model("ppo", seed=k, log_folder=tmp_path)  # three different untrained policies
+        run = run or run_directory(tmp_path, "ppo")
+        model.save(run / name)
+    costs = validation_costs(run, paths=("circle",), seeds=(400_000, 400_001))
+    assert [(n, name) for n, name, _ in costs] == [
+        (100, "rl_model_100_steps.zip"),
+        (200, "rl_model_200_steps.zip"),
+        (200, f"{ENV_ID}.zip"),  # the last model, at the last checkpoint's steps
+    ]
+    env = gym.make(ENV_ID, path="circle", observation="extended")
+    for _, name, cost in costs:  # each: the mean cost of its episodes from those starts
+        agent = load_agent(run / name)
+        expected = np.mean([rollout(env, agent, seed=seed).cost for seed in (400_000, 400_001)])
+        assert cost == pytest.approx(expected, rel=1e-9)
+    assert len({round(c, 6) for _, _, c in costs}) == 3  # the three policies differ
+    assert select_on_validation(costs) == min(costs, key=lambda c: c[2])[1]
