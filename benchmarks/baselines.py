@@ -87,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         table,
         train,
         train_seed,
+        validated_rows,
     )
     from harness.zoo import load_agent, recipe_hyperparams, trains_behind_guard
     from omr_gym.hyperparams import recipes
@@ -216,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         if r["algo"] in args.algos and r["steps"] == budgets[r["algo"]] and r.get("recipe") == digests[r["algo"]]
     ]  # fmt: skip
     if select:  # the tables rate each run's model chosen on the validation starts
-        selected = [{**r, **r["selected"]} for r in selected if "selected" in r]
+        selected = validated_rows(selected)
     print("Within the wheel limit:\n")
     print(ranking_table(selected, reference, within_limit=True))
     print("\nRaw:\n")

@@ -155,6 +155,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--algos", default="", help="only these algorithms (the runs' algo), comma-separated")
     parser.add_argument("--reps", type=positive_int, default=2000, help="bootstrap replications")
     parser.add_argument(
+        "--select",
+        choices=["last", "validation"],
+        default="last",
+        help="the model rated per run: the one the results file rates, or its choice on the validation starts "
+        "(benchmarks/baselines.py --select validation; runs not validated are left out)",
+    )
+    parser.add_argument(
         "--figure", type=Path, default=None, help="the performance profiles' PNG (default: beside the first --results)"
     )
     args = parser.parse_args(argv)
@@ -164,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--records {args.records!r}; valid choices: {', '.join(RECORDS)}")
     if args.reps < 1:
         parser.error(f"--reps must be a positive integer, got {args.reps}")
-    from harness.baselines import merge_results
+    from harness.baselines import merge_results, validated_rows
 
     first = args.results[0]
     mpc = args.mpc if args.mpc is not None else first.with_name("mpc15.json")
@@ -172,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         rows = merge_results(args.results)
     except ValueError as error:
         parser.error(f"--results: {error}")
+    if args.select == "validation":
+        rows = validated_rows(rows)
     try:
         reference = json.loads(mpc.read_text())
     except (OSError, ValueError) as error:

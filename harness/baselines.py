@@ -76,6 +76,7 @@ __all__ = [
     "table",
     "train",
     "train_seed",
+    "validated_rows",
     "validation_costs",
 ]
 
@@ -356,6 +357,15 @@ def select_on_validation(costs: Sequence[Sequence[Any]]) -> str:
         raise ValueError("no validated model to select from")
     best = min(range(len(costs)), key=lambda i: (costs[i][2], -i))
     return str(costs[best][1])
+
+
+def validated_rows(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The runs as rated on the validation starts' choice (``benchmarks/baselines.py --select validation``).
+
+    Each row has its ``selected`` model's evaluations (``model``, ``final``, ``guarded``,
+    ``raw``) in place of the last model's; rows not validated yet are left out.
+    """
+    return [{**row, **row["selected"]} for row in rows if "selected" in row]
 
 
 def checkpoints(folder: str | os.PathLike[str]) -> list[tuple[int, Path]]:

@@ -293,3 +293,17 @@ def test_validation_costs_rate_every_checkpoint_and_the_last_model_on_the_valida
         assert cost == pytest.approx(expected, rel=1e-9)
     assert len({round(c, 6) for _, _, c in costs}) == 3  # the three policies differ
     assert select_on_validation(costs) == min(costs, key=lambda c: c[2])[1]
+
+
+def test_validated_rows_rate_the_chosen_model_and_leave_out_the_rest():
+    from harness.baselines import validated_rows
+
+    chosen = {"model": "rl_model_400_steps.zip", "final": _result(9.0, [1.0]), "guarded": _result(9.5, [1.0])}
+    rows = [
+        {"algo": "ppo", "seed": 1000, "model": "OMRPathFollow-v0.zip", "final": _result(11.0, [2.0]), "selected": chosen},
+        {"algo": "ppo", "seed": 2000, "model": "OMRPathFollow-v0.zip", "final": _result(12.0, [2.0])},
+    ]
+    (row,) = validated_rows(rows)
+    assert row["seed"] == 1000 and row["model"] == "rl_model_400_steps.zip"
+    assert row["final"]["paper"]["cost"] == 9.0 and row["guarded"]["paper"]["cost"] == 9.5
+    assert rows[0]["final"]["paper"]["cost"] == 11.0  # the stored row is unchanged
