@@ -150,6 +150,21 @@ def test_a_watched_parent_killed_and_not_yet_reaped_is_gone():
         parent.wait()
 
 
+def await_orphans(run, leftover=frozenset(), files=True):
+    """After a SIGKILL of the command line alone: wait (at most ORPHAN_SECONDS) for its orphans.
+
+    They end and clean up on their own clock (a worker still starting up when its parent
+    died, one unwinding a compiler, a Ray worker noticing its driver is gone), which a loaded
+    machine stretches past any fixed sleep; the test then checks that nothing is left.  With
+    ``files`` the wait is also for TMPDIR to hold nothing but ``leftover``.
+    """
+    deadline = time.monotonic() + ORPHAN_SECONDS
+    while time.monotonic() < deadline:
+        if not run.workers() and (not files or {p.name for p in run.tmp.iterdir()} <= set(leftover)):
+            return
+        time.sleep(0.2)
+
+
 # --------------------------------------------------------------------------- evaluate.py
 @needs_proc
 @needs_mpc
@@ -160,12 +175,7 @@ def test_nothing_outlives_a_killed_evaluate(tmp_path, workers):
     run, _ = evaluate_run(tmp_path, workers, seeds=6)
     run.wait_for(lambda: len(run.workers()) >= workers - 1 and run.compiling(), "the workers compiling")
     run.signal(signal.SIGKILL, group=False)
-    # Orphans clean up on their own clock: a worker still importing when its parent died (a
-    # few seconds on a loaded machine) removes the folder after its start-up, so the test
-    # polls (bounded) rather than sleeping a fixed time.
-    deadline = time.monotonic() + ORPHAN_SECONDS
-    while (any(run.tmp.iterdir()) or run.workers()) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    await_orphans(run)
     stopped = run.stopped()
     assert stopped.returncode == -signal.SIGKILL
     assert stopped.alive == [], stopped.describe()
@@ -443,7 +453,7 @@ def test_a_local_ray_instance_ends_with_evaluate(tmp_path, signum):
         run.wait_for(run.compiling, "a C compiler in a Ray task", timeout=240)
         run.signal(signum, group=False)
         if signum == signal.SIGKILL:
-            time.sleep(5.0)
+            await_orphans(run, leftover={"ray"})
         stopped = run.stopped()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -486,7 +496,7 @@ def test_a_stop_signal_ends_the_baselines_training_with_its_command_line(tmp_pat
 def test_the_baselines_training_dies_with_a_killed_command_line(tmp_path):
     run = _baselines_run(tmp_path)
     run.signal(signal.SIGKILL, group=False)
-    time.sleep(3.0)
+    await_orphans(run, files=False)
     stopped = run.stopped()
     assert stopped.returncode == -signal.SIGKILL
     assert stopped.alive == [], stopped.describe()
