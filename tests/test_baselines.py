@@ -300,8 +300,8 @@ def test_validated_rows_rate_the_chosen_model_and_leave_out_the_rest():
 
     chosen = {"model": "rl_model_400_steps.zip", "final": _result(9.0, [1.0]), "guarded": _result(9.5, [1.0])}
     rows = [
-        {"algo": "ppo", "seed": 1000, "model": "OMRPathFollow-v0.zip", "final": _result(11.0, [2.0]), "selected": chosen},
-        {"algo": "ppo", "seed": 2000, "model": "OMRPathFollow-v0.zip", "final": _result(12.0, [2.0])},
+        {"algo": "ppo", "seed": 1000, "model": "last.zip", "final": _result(11.0, [2.0]), "selected": chosen},
+        {"algo": "ppo", "seed": 2000, "model": "last.zip", "final": _result(12.0, [2.0])},
     ]
     (row,) = validated_rows(rows)
     assert row["seed"] == 1000 and row["model"] == "rl_model_400_steps.zip"
