@@ -59,7 +59,6 @@ from omr_gym.render import _display_available
 __all__ = [
     "ENTRY_POINTS",
     "ObservationNormalizedAgent",
-    "acts_on_feasible_speed",
     "eval_env_kwargs_args",
     "feasible_speed_reading",
     "load_agent",
@@ -163,14 +162,6 @@ def feasible_speed_reading(model: str | os.PathLike[str]) -> dict[str, Any] | No
     env_kwargs = saved.get("env_kwargs") or {}
     u_ref = make_config(**{k: v for k, v in env_kwargs.items() if k == "u_ref"}).u_ref
     return {"centre": kwargs.get("centre", "half"), "u_ref": u_ref}
-
-
-def acts_on_feasible_speed(model: str | os.PathLike[str]) -> bool:
-    """Whether an rl-zoo3 run's zip (or run folder) was trained behind :class:`omr_gym.guard.FeasibleSpeedAction`.
-
-    :func:`feasible_speed_reading` is not None.
-    """
-    return feasible_speed_reading(model) is not None
 
 
 def trains_behind_guard(algo: str) -> bool:

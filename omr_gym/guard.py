@@ -43,7 +43,7 @@ from omr_gym.controller import Controller
 from omr_gym.dynamics import Drive, State, advance, evaluate_law
 from omr_gym.observation import action_from_speed, speed_from_action
 from omr_gym.perturbation import lag_factors
-from omr_gym.validation import finite_float, non_negative_float
+from omr_gym.validation import finite_float, non_negative_float, positive_float
 
 __all__ = [
     "GUARD_MARGIN",
@@ -211,10 +211,11 @@ def feasible_speed(action: float, max_feasible_speed: float, u_max: float, u_ref
     return (a + 1.0) * mid if a <= 0.0 else mid + a * (top - mid)
 
 
-def _centre(centre: str) -> str:
+def _reference_of(centre: str, u_ref: float) -> float | None:
+    """:func:`feasible_speed`'s ``u_ref`` for a ``centre``: u_ref for ``"reference"``, None for ``"half"``."""
     if centre not in FEASIBLE_CENTRES:
         raise ValueError(f"centre must be one of {', '.join(FEASIBLE_CENTRES)}, got {centre!r}")
-    return centre
+    return u_ref if centre == "reference" else None
 
 
 class FeasibleSpeedAction(_LimitReader, gym.utils.RecordConstructorArgs):
@@ -240,9 +241,10 @@ class FeasibleSpeedAction(_LimitReader, gym.utils.RecordConstructorArgs):
     """
 
     def __init__(self, env: gym.Env, centre: str = "half") -> None:
-        self.centre = _centre(centre)
+        self.centre = centre
         gym.utils.RecordConstructorArgs.__init__(self, centre=centre)
         super().__init__(env)
+        self._u_ref = _reference_of(centre, self.env.unwrapped.config.u_ref)  # type: ignore[attr-defined]
         self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -250,8 +252,7 @@ class FeasibleSpeedAction(_LimitReader, gym.utils.RecordConstructorArgs):
         a = self._scalar(action)
         if a is not None:
             cfg = self.env.unwrapped.config  # type: ignore[attr-defined]
-            u_ref = cfg.u_ref if self.centre == "reference" else None
-            u = feasible_speed(a, self._limit, cfg.u_max, u_ref)
+            u = feasible_speed(a, self._limit, cfg.u_max, self._u_ref)
             action = np.array([action_from_speed(cfg, u)], dtype=np.float32)
         return self._step_env(action)
 
@@ -280,12 +281,10 @@ class FeasibleSpeedAgent:
         self, agent: Controller, u_max: float = 0.4, centre: str = "half", u_ref: float = EnvConfig.u_ref
     ) -> None:
         self.agent = agent
-        self.u_max = finite_float("u_max", u_max)
-        self.u_ref = finite_float("u_ref", u_ref)
-        self.centre = _centre(centre)
-        for name, value in (("u_max", self.u_max), ("u_ref", self.u_ref)):
-            if not value > 0.0:
-                raise ValueError(f"{name} must be positive, got {value!r}")
+        self.u_max = positive_float("u_max", u_max)
+        self.u_ref = positive_float("u_ref", u_ref)
+        self.centre = centre
+        self._u_ref = _reference_of(centre, self.u_ref)
 
     def reset(self) -> None:
         """Reset the wrapped agent."""
@@ -294,8 +293,7 @@ class FeasibleSpeedAgent:
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> float:
         """u_R in m/s: the wrapped agent's action read relative to the feasible speed."""
         a = 2.0 * float(self.agent.act(observation, info)) / self.u_max - 1.0
-        u_ref = self.u_ref if self.centre == "reference" else None
-        return feasible_speed(a, float(info["max_feasible_speed"]), self.u_max, u_ref)
+        return feasible_speed(a, float(info["max_feasible_speed"]), self.u_max, self._u_ref)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.__dict__["agent"], name)
