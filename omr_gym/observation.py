@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from gymnasium import spaces
 
-from omr_gym.backend import NUMPY, Namespace, Value
+from omr_gym.backend import MATH, NUMPY, Namespace, Value
 from omr_gym.config import ActionScale, EnvConfig, Observation
 from omr_gym.dynamics import LawEvaluation
 from omr_gym.paths import Path
@@ -18,6 +19,7 @@ __all__ = [
     "LOOKAHEAD",
     "action_from_speed",
     "action_space",
+    "float_observer",
     "observation_space",
     "observe",
     "speed_from_action",
@@ -131,3 +133,45 @@ def observe(
         values = np.concatenate([values, history], axis=-1)
     np.maximum(values, low, out=values)  # np.clip's result, without its Python wrapper
     return np.minimum(values, high, out=values).astype(np.float32)
+
+
+#: ``observer(path, ev, theta, s, u_feasible, history)``: the single env's observation on floats.
+FloatObserver = Callable[[Path, LawEvaluation, float, float, float, "Sequence[float] | None"], np.ndarray]
+
+
+def float_observer(config: EnvConfig, low: Sequence[float], high: Sequence[float]) -> FloatObserver:
+    """:func:`observe` on floats for one env, bound once at construction.
+
+    The ``"errors"`` variant (the default) clips the three errors written out, with the
+    bounds unpacked once: the floats of :func:`observe`'s loop, without its list, its
+    length checks and its namespace tests at every step.  The extended variants call
+    :func:`observe` with ``MATH``.
+    """
+    if config.observation in _EXTENDED:
+        return functools.partial(_float_observe, config, low, high)
+    (lo_x, lo_y, lo_t), (hi_x, hi_y, hi_t) = low, high
+
+    def errors(
+        path: Path, ev: LawEvaluation, theta: float, s: float, u_feasible: float, history: Sequence[float] | None
+    ) -> np.ndarray:
+        _, x, y, t, _ = ev  # (frame, x_e, y_e, theta_e, law): unpacked, cheaper than three named look-ups
+        x = lo_x if lo_x > x else x  # min(max(o, lo), hi), as observe's loop writes it
+        y = lo_y if lo_y > y else y
+        t = lo_t if lo_t > t else t
+        return np.array((hi_x if hi_x < x else x, hi_y if hi_y < y else y, hi_t if hi_t < t else t), _FLOAT32)
+
+    return errors
+
+
+def _float_observe(
+    config: EnvConfig,
+    low: Sequence[float],
+    high: Sequence[float],
+    path: Path,
+    ev: LawEvaluation,
+    theta: float,
+    s: float,
+    u_feasible: float,
+    history: Sequence[float] | None,
+) -> np.ndarray:
+    return observe(config, path, ev, theta, s, u_feasible, low, high, MATH, history)
