@@ -274,9 +274,10 @@ class OMRPathFollowEnv(gym.Env):
                 pose, errors, wheels, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:]
                 truth = float_truth(pose, errors, q_max, wheel_distance, traction, wheels, wheels, wheels, body, False)
                 return float_info(s, pose, errors, self._u_feasible, truth)
-            _, _, _, _, q_c, q_a, _, _, w = moved  # floats: the step's wheel speeds and body velocity
-            u, v, _ = w
-            a = np.array((x, y, theta, ev.x_e, ev.y_e, ev.theta_e, *q_c, *q_a, *w, 1.0, 1.0, 1.0), _FLOAT64)
+            # floats, unpacked (a tuple display is one instruction; starred operands build a list first)
+            _, x_e, y_e, theta_e, _ = ev
+            _, _, _, _, (c1, c2, c3), (a1, a2, a3), _, _, (u, v, omega) = moved
+            a = np.array((x, y, theta, x_e, y_e, theta_e, c1, c2, c3, a1, a2, a3, u, v, omega, 1.0, 1.0, 1.0), _FLOAT64)
             pose, errors, commanded, applied, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:15], a[15:]
             saturated = cost.saturated
             truth = float_truth(

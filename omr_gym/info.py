@@ -208,7 +208,7 @@ def float_info(
         errors: the measured path-frame errors (3,), likewise.
         u_feasible: the largest feasible u_R in m/s at the state.
         truth: ``info["truth"]`` (:func:`float_truth`).
-        commanded: None at reset (the state keys only); on a step the wheel speeds commanded, (3,).
+        commanded: the wheel speeds commanded, (3,) (None at reset, with ``cost``).
         applied: the wheel speeds applied as the controller believes them, (3,).
         body: the body velocity as the controller believes it, (3,).
         u: its u in m/s, as a float.
@@ -216,16 +216,17 @@ def float_info(
         u_R: u_R acting over the step in m/s.
         k_s: the law's k_s at the sampling instant.
         action: the u_R chosen in m/s (under a delay it acts later).
-        cost: the step's :class:`StageCost`.
+        cost: the step's :class:`StageCost`; None at reset: the state keys only.
         off_path: :class:`EpisodeEnd`'s flags.
         path_end: likewise.
 
     Returns:
         A new dict, its keys in :data:`INFO_KEYS`' order (``"path"`` is the caller's).
     """
-    if commanded is None or cost is None:
+    if cost is None:
         return {"s": s, "pose": pose, "tracking_errors": errors, "max_feasible_speed": u_feasible, TRUTH_KEY: truth}
     speed, virtual = speeds(u, v, k_s, u_R, MATH)
+    tracking, cost_speed, wheel, saturated, constraint = cost  # unpacked: cheaper than five named look-ups
     return {
         "s": s,
         "pose": pose,
@@ -235,14 +236,14 @@ def float_info(
         "wheel_speeds_commanded": commanded,
         "wheel_speeds_applied": applied,
         "body_velocity": body,
-        "saturated": cost.saturated,
+        "saturated": saturated,
         "speed": speed,
         "virtual_vehicle_speed": virtual,
         "action": action,
-        "cost_tracking": cost.tracking,
-        "cost_speed": cost.speed,
-        "cost_wheel": cost.wheel,
-        "cost": cost.constraint,
+        "cost_tracking": tracking,
+        "cost_speed": cost_speed,
+        "cost_wheel": wheel,
+        "cost": constraint,
         "off_path": off_path,
         "path_end": path_end,
     }
