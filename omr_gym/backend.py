@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,7 +28,6 @@ __all__ = [
 ]
 
 
-
 class Namespace:
     """One of :data:`NUMPY`, :data:`MATH` or :func:`casadi_ops`: the operations the maths is written against.
 
@@ -44,6 +43,10 @@ class Namespace:
 
     def __repr__(self) -> str:
         return f"Namespace(name={self.name!r})"
+
+    if TYPE_CHECKING:  # for the checker only: a real __getattr__ would stop the specialisation
+
+        def __getattr__(self, operation: str) -> Any: ...
 
 
 #: A backend-generic value: a Python float, a NumPy array or a CasADi symbol (SX/MX).

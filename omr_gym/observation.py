@@ -150,17 +150,28 @@ def float_observer(config: EnvConfig, low: Sequence[float], high: Sequence[float
     if config.observation in _EXTENDED:
         return functools.partial(_float_observe, config, low, high)
     (lo_x, lo_y, lo_t), (hi_x, hi_y, hi_t) = low, high
+    return functools.partial(_errors_observation, lo_x, lo_y, lo_t, hi_x, hi_y, hi_t)  # a partial pickles
 
-    def errors(
-        path: Path, ev: LawEvaluation, theta: float, s: float, u_feasible: float, history: Sequence[float] | None
-    ) -> np.ndarray:
-        _, x, y, t, _ = ev  # (frame, x_e, y_e, theta_e, law): unpacked, cheaper than three named look-ups
-        x = lo_x if lo_x > x else x  # min(max(o, lo), hi), as observe's loop writes it
-        y = lo_y if lo_y > y else y
-        t = lo_t if lo_t > t else t
-        return np.array((hi_x if hi_x < x else x, hi_y if hi_y < y else y, hi_t if hi_t < t else t), _FLOAT32)
 
-    return errors
+def _errors_observation(
+    lo_x: float,
+    lo_y: float,
+    lo_t: float,
+    hi_x: float,
+    hi_y: float,
+    hi_t: float,
+    path: Path,
+    ev: LawEvaluation,
+    theta: float,
+    s: float,
+    u_feasible: float,
+    history: Sequence[float] | None,
+) -> np.ndarray:
+    _, x, y, t, _ = ev  # (frame, x_e, y_e, theta_e, law): unpacked, cheaper than three named look-ups
+    x = lo_x if lo_x > x else x  # min(max(o, lo), hi), as observe's loop writes it
+    y = lo_y if lo_y > y else y
+    t = lo_t if lo_t > t else t
+    return np.array((hi_x if hi_x < x else x, hi_y if hi_y < y else y, hi_t if hi_t < t else t), _FLOAT32)
 
 
 def _float_observe(
