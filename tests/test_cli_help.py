@@ -66,6 +66,7 @@ BAD_OPTIONS = {
     "baselines.py": ["--points", "0"],
     "env_step.py": ["--steps", "0"],
     "eval_episode.py": ["--episode-seconds", "nan"],
+    "flat_step.py": ["--check-steps", "0"],
     "mpc_hard_starts.py": ["--jobs", "0"],
     "mpc_plant.py": ["--seeds", "5:2"],
     "mpc_solve.py": ["--horizons", "0"],

@@ -1,0 +1,38 @@
+"""``benchmarks/flat_step.py`` times the env's own step: its flat copy returns what the env returns, bit for bit.
+
+docs/benchmarks.md quotes its timing as the cost of the formulas' function structure; that
+holds only while the flat copy is the same step, which the script checks before it times
+and these tests check in the suite.
+"""
+
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
+
+import pytest
+
+FLAT = Path(__file__).resolve().parents[1] / "benchmarks" / "flat_step.py"
+
+
+@pytest.fixture(scope="module")
+def flat():
+    return runpy.run_path(str(FLAT))
+
+
+def test_the_flat_step_returns_what_the_env_returns(flat):
+    flat["check"](1500)  # SystemExit at the first difference
+
+
+def test_a_step_that_differs_is_not_timed(flat, monkeypatch):
+    import omr_gym.env
+
+    original = omr_gym.env.stage_cost
+
+    def off(*args):
+        cost = original(*args)
+        return cost._replace(tracking=cost.tracking * (1 + 1e-12))
+
+    monkeypatch.setattr(omr_gym.env, "stage_cost", off)
+    with pytest.raises(SystemExit, match="differs from the env's at step 0"):
+        flat["check"](50)
