@@ -277,7 +277,7 @@ def _at_limit(
     again with one copy).
     """
     if xp.name == "math":  # (a float within the limit never gets here)
-        stacked = np.array(q, dtype=float)
+        stacked = xp.stack(q)  # MATH's: a new float64 array (a call a trace records: omr_gym.kernel)
         out = saturation(stacked) if ratio == 1.0 else saturation(stacked / ratio) * ratio
         return out[0], out[1], out[2]
     stacked = xp.stack(q)

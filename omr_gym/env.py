@@ -12,9 +12,10 @@ from omr_gym.backend import MATH, Triple, new_named
 from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import LawOutput, max_feasible_speed, tracking_errors
-from omr_gym.cost import StageCost, over_limit, stage_cost
-from omr_gym.dynamics import Advance, Drive, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
+from omr_gym.cost import StageCost, over_limit
+from omr_gym.dynamics import Advance, Drive, LawEvaluation, State, drive_wheels, ideal_drive
 from omr_gym.info import float_info, float_truth
+from omr_gym.kernel import Stages, env_stages
 from omr_gym.observation import action_space, float_observer, observation_space, speed_from_action
 from omr_gym.paths import Path
 from omr_gym.perturbation import PlantState, measure
@@ -158,6 +159,7 @@ class OMRPathFollowEnv(gym.Env):
         self._ev: LawEvaluation | None = None  # the law at the measured state: what the robot computes
         self._true_ev: LawEvaluation | None = None  # the same law with the true errors: what happens
         self._u_feasible = math.inf
+        self._stages = self._compiled_stages()  # the law, cost and motion compiled for the path (omr_gym.kernel)
 
     # ------------------------------------------------------------------ API
     def reset(
@@ -171,6 +173,8 @@ class OMRPathFollowEnv(gym.Env):
             self.path = draw_path(self._choices, self._theta_d, self.np_random)
         elif self._random_path:
             self.path = make_env_path("random", self._theta_d, self.np_random)
+        if self.path is not self._stages_path:  # a new path: its stages compiled again
+            self._stages = self._compiled_stages()
         state = State(*initial_state(self.path, self.np_random, options))
         self._standstill = 0
         if self._renderer is not None:
@@ -201,9 +205,9 @@ class OMRPathFollowEnv(gym.Env):
         cfg, plant = self.config, self._plant
         u_R = self._check_action(action)
         u_act = u_R if plant is None or not plant.settings.delay_steps else float(plant.send(np.array((u_R,)))[0])
-        drive = self._drive
-        cost = stage_cost(cfg, true_ev, u_act, MATH, None if plant is None else drive.limit_ratio * cfg.robot.q_max)
-        moved = advance(state, u_act, ev.law, cfg, self._saturation, drive, MATH)
+        drive, stages = self._drive, self._stages
+        cost = stages.cost(true_ev, u_act, None if plant is None else drive.limit_ratio * cfg.robot.q_max)
+        moved = stages.move(state, u_act, ev.law, drive)
         x, y, theta, s, _, _, _, _, _ = moved
         believed = None if plant is None else self._plant_step(ev, u_act, moved, drive)
         s = float(s)
@@ -230,13 +234,13 @@ class OMRPathFollowEnv(gym.Env):
 
     def _sense(self, state: State) -> LawEvaluation:
         """Take the true state: measure the pose, evaluate the law there and the true errors (returned)."""
-        cfg, plant = self.config, self._plant
+        plant = self._plant
         self._state = measured = state
         if plant is not None:
             noise = plant.noise(_FIRST, (self.np_random,))[:, 0].tolist()
             measured = State(*measure(state.x, state.y, state.theta, noise, plant.settings), state.s)
         self._measured = measured
-        self._ev = ev = evaluate_law(measured, self.path, cfg, MATH)
+        self._ev = ev = self._stages.law(measured)
         true_ev = ev
         if plant is not None:
             x_e, y_e, theta_e = tracking_errors(state.x, state.y, state.theta, ev.frame, MATH)
@@ -274,19 +278,9 @@ class OMRPathFollowEnv(gym.Env):
                 pose, errors, wheels, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:]
                 truth = float_truth(pose, errors, q_max, wheel_distance, traction, wheels, wheels, wheels, body, False)
                 return float_info(s, pose, errors, self._u_feasible, truth)
-            # floats, unpacked (a tuple display is one instruction; starred operands build a list first)
-            _, x_e, y_e, theta_e, _ = ev
-            _, _, _, _, (c1, c2, c3), (a1, a2, a3), _, _, (u, v, omega) = moved
-            a = np.array((x, y, theta, x_e, y_e, theta_e, c1, c2, c3, a1, a2, a3, u, v, omega, 1.0, 1.0, 1.0), _FLOAT64)
-            pose, errors, commanded, applied, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:15], a[15:]
-            saturated = cost.saturated
-            truth = float_truth(
-                pose, errors, q_max, wheel_distance, traction, applied, applied, applied, body, saturated
+            return self._stages.info(
+                self._measured, ev, self._u_feasible, moved, cost, u_act, law.k_s, action, off_path, path_end
             )
-            return float_info(
-                s, pose, errors, self._u_feasible, truth, commanded, applied, body, u, v, u_act, law.k_s, action, cost,
-                off_path, path_end,
-            )  # fmt: skip
         state, tev, drive = self._state, self._true_ev, self._drive
         assert state is not None and tev is not None
         q_max = drive.limit_ratio * self.config.robot.q_max  # the true limit
@@ -313,6 +307,20 @@ class OMRPathFollowEnv(gym.Env):
             s, pose, errors, self._u_feasible, truth, a[27:30], a[30:33], a[33:], u, v, u_act, law.k_s, action, cost,
             off_path, path_end,
         )  # fmt: skip
+
+    def _compiled_stages(self) -> Stages:
+        self._stages_path = self.path
+        return env_stages(self.config, self.path, self._saturation, self._plant is None)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The env without its compiled stages (code does not pickle); :meth:`__setstate__` compiles them again."""
+        state = self.__dict__.copy()
+        state["_stages"] = state["_stages_path"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._stages = self._compiled_stages()
 
     def _observe(self) -> np.ndarray:
         """The observation at the measured state (with the commands in flight if asked for)."""

@@ -42,6 +42,7 @@ __all__ = [
     "InfoKey",
     "float_info",
     "float_truth",
+    "nominal_step_info",
     "state_info",
     "step_info",
     "truth_info",
@@ -199,6 +200,7 @@ def float_info(
     cost: StageCost | None = None,
     off_path: bool = False,
     path_end: bool = False,
+    xp: Namespace = MATH,
 ) -> dict[str, Any]:
     """The single env's info: the keys of :func:`state_info` and :func:`step_info` on floats, in one dict.
 
@@ -219,13 +221,14 @@ def float_info(
         cost: the step's :class:`StageCost`; None at reset: the state keys only.
         off_path: :class:`EpisodeEnd`'s flags.
         path_end: likewise.
+        xp: ``MATH`` (or the namespace that records it: :mod:`omr_gym.kernel`).
 
     Returns:
         A new dict, its keys in :data:`INFO_KEYS`' order (``"path"`` is the caller's).
     """
     if cost is None:
         return {"s": s, "pose": pose, "tracking_errors": errors, "max_feasible_speed": u_feasible, TRUTH_KEY: truth}
-    speed, virtual = speeds(u, v, k_s, u_R, MATH)
+    speed, virtual = speeds(u, v, k_s, u_R, xp)
     tracking, cost_speed, wheel, saturated, constraint = cost  # unpacked: cheaper than five named look-ups
     return {
         "s": s,
@@ -247,6 +250,56 @@ def float_info(
         "off_path": off_path,
         "path_end": path_end,
     }
+
+
+def nominal_step_info(
+    state: tuple[float, float, float, float],
+    ev: LawEvaluation,
+    u_feasible: float,
+    step: Advance,
+    cost: StageCost,
+    u_R: float,
+    k_s: float,
+    action: float,
+    off_path: bool,
+    path_end: bool,
+    q_max: float,
+    wheel_distance: float,
+    xp: Namespace = MATH,
+) -> dict[str, Any]:
+    """The single env's info after a step of the paper's robot, on floats (:func:`float_info`'s keys).
+
+    ``state`` and ``ev`` are the new state and the law there; ``step``, ``cost``, ``u_R`` and
+    ``k_s`` the step's motion, cost, forward velocity acting and the law's k_s at the
+    sampling instant; ``action`` the u_R chosen; ``q_max`` and ``wheel_distance`` the robot's.
+    Every array is a view of one new float64 array; the truth's arrays are the measured
+    keys' own (shared, not copied: the measured state is the true one).
+    """
+    x, y, theta, s = state
+    _, x_e, y_e, theta_e, _ = ev  # floats, unpacked (a tuple display is one instruction)
+    _, _, _, _, (c1, c2, c3), (a1, a2, a3), _, _, (u, v, omega) = step
+    a = xp.stack((x, y, theta, x_e, y_e, theta_e, c1, c2, c3, a1, a2, a3, u, v, omega, 1.0, 1.0, 1.0))
+    pose, errors, commanded, applied, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:15], a[15:]
+    truth = float_truth(pose, errors, q_max, wheel_distance, traction, applied, applied, applied, body, cost.saturated)
+    return float_info(
+        s,
+        pose,
+        errors,
+        u_feasible,
+        truth,
+        commanded,
+        applied,
+        body,
+        u,
+        v,
+        u_R,
+        k_s,
+        action,
+        cost,
+        off_path,
+        path_end,
+        xp,
+    )
 
 
 def float_truth(

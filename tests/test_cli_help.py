@@ -76,6 +76,7 @@ BAD_OPTIONS = {
     "rliable_report.py": ["--results", "README.md", "--reps", "0"],
     "robust_policy.py": ["--scale", "-1"],
     "soak.py": ["--batch", "0"],
+    "step_bytecodes.py": ["--top", "0"],
     "step_instructions.py": ["--steps", "0"],
     "vec_baseline.py": ["--num-envs", "0"],
     "vector_env.py": ["--repeats", "inf"],

@@ -1,0 +1,427 @@
+"""The single env's formulas compiled for its configuration: traced once, run as straight-line code.
+
+The maths is written once against a :class:`~omr_gym.backend.Namespace` and runs on floats,
+NumPy arrays and CasADi symbols alike (:mod:`omr_gym.backend`).  On floats that costs the
+single env most of its step: evaluating the law at a state is some fifteen Python calls
+(the frame, its t(s), the curve, the orientation, the errors, Eq. 9, Eq. 4), each with its
+arguments, named results and namespace look-ups, for about a hundred float operations
+(``benchmarks/flat_step.py`` measures the difference: the same step written out in one
+function runs 2.5 times as fast).
+
+:func:`compile_stage` runs one of those functions once on *symbolic floats*: a recording
+namespace and recording numbers that write down every operation the function makes, in
+the order it makes it, with the configuration's numbers (gains, robot, weights, the path's
+sizes) folded in as the constants they are.  What it wrote down becomes one Python function
+of the stage's inputs: the same IEEE operations on the same values, so the same floats,
+bit for bit (``tests/test_kernel.py`` compares every stage with the function it came from,
+and ``tests/step_trace.py`` the whole env).  A test on a value (the wheel limit, the
+constraint cost) is traced on both of its sides and stays a branch; the t(s) look-up and the
+saturation strategy stay calls (they index a table and call NumPy).  Code that does not
+trace (a user's orientation that calls NumPy, a path with its own ``frame``) raises
+:class:`Untraceable` and the env keeps the stage's own function: nothing else changes.
+
+The compiled functions are the env's to rebuild (``OMRPathFollowEnv`` drops them when
+pickled and compiles them again after), kept per configuration and path object.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+from omr_gym.backend import MATH, Namespace, new_named
+from omr_gym.config import EnvConfig
+from omr_gym.control_law import LawOutput
+from omr_gym.cost import StageCost, stage_cost
+from omr_gym.dynamics import Advance, Drive, LawEvaluation, SaturationFn, State, advance, evaluate_law, ideal_drive
+from omr_gym.info import nominal_step_info
+from omr_gym.paths import Path
+
+__all__ = ["Stages", "Untraceable", "compile_stage", "env_stages", "traced_path"]
+
+
+class Untraceable(Exception):
+    """The function asked a symbolic float for something only a number has (its value, an index)."""
+
+
+class _Branch(Exception):
+    """A test on a symbolic value whose side has not been chosen yet (the tracer explores both)."""
+
+    def __init__(self, condition: str) -> None:
+        super().__init__(condition)
+        self.condition = condition
+
+
+class _Tape:
+    """The operations of one run of a traced function, and the decisions taken at its tests so far."""
+
+    def __init__(self, decisions: Sequence[bool], constants: dict[str, Any]) -> None:
+        self.lines: list[str] = []
+        self.decisions = list(decisions)
+        self.taken = 0
+        self.count = 0
+        self.constants = constants  # global name -> object, shared by every run of one compilation
+
+    def new(self, expression: str) -> _Sym:
+        name = f"v{self.count}"
+        self.count += 1
+        self.lines.append(f"{name} = {expression}")
+        return _Sym(self, name)
+
+    def operand(self, value: Any) -> str:
+        """``value`` as it is written in the generated code."""
+        if isinstance(value, _Sym):
+            if value.tape is not self:
+                raise Untraceable("a symbolic value of another trace")
+            return value.name
+        if type(value) is float and math.isfinite(value):
+            return f"({value!r})"  # repr round-trips a float exactly; parentheses for the sign
+        if type(value) in (int, bool) or value is None:
+            return f"({value!r})"
+        return self.constant(value)
+
+    def constant(self, value: Any) -> str:
+        for name, known in self.constants.items():
+            if known is value:
+                return name
+        name = f"_k{len(self.constants)}"
+        self.constants[name] = value
+        return name
+
+    def decide(self, condition: _Sym) -> bool:
+        if self.taken < len(self.decisions):
+            choice = self.decisions[self.taken]
+            self.taken += 1
+            self.lines.append(f"#if {condition.name} {choice}")
+            return choice
+        raise _Branch(condition.name)
+
+
+def _binary(symbol: str, reflected: bool = False) -> Callable[[_Sym, Any], _Sym]:
+    def operation(self: _Sym, other: Any) -> _Sym:
+        tape = self.tape
+        left, right = (other, self) if reflected else (self, other)
+        return tape.new(f"{tape.operand(left)} {symbol} {tape.operand(right)}")
+
+    return operation
+
+
+class _Sym:
+    """A float of the traced function, known by the name of the generated code's variable."""
+
+    __slots__ = ("name", "tape")
+    __hash__ = None  # type: ignore[assignment]  # == records a comparison
+    __array_ufunc__ = None  # a NumPy number meeting a symbol defers to its reflected operation
+
+    def __init__(self, tape: _Tape, name: str) -> None:
+        self.tape, self.name = tape, name
+
+    __add__, __radd__ = _binary("+"), _binary("+", True)
+    __sub__, __rsub__ = _binary("-"), _binary("-", True)
+    __mul__, __rmul__ = _binary("*"), _binary("*", True)
+    __truediv__, __rtruediv__ = _binary("/"), _binary("/", True)
+    __pow__, __rpow__ = _binary("**"), _binary("**", True)
+    __lt__, __le__, __gt__, __ge__ = _binary("<"), _binary("<="), _binary(">"), _binary(">=")
+    __eq__, __ne__ = _binary("=="), _binary("!=")  # type: ignore[assignment]
+
+    def __neg__(self) -> _Sym:
+        return self.tape.new(f"-{self.name}")
+
+    def __abs__(self) -> _Sym:
+        return self.tape.new(f"abs({self.name})")
+
+    def __getitem__(self, index: Any) -> _Sym:
+        return self.tape.new(f"{self.name}[{self.tape.operand(index)}]")
+
+    def __bool__(self) -> bool:
+        return self.tape.decide(self)
+
+    def _refuse(self, *args: Any) -> Any:
+        raise Untraceable(f"the traced code needs the value of {self.name}")
+
+    __float__ = __int__ = __index__ = __iter__ = __array__ = _refuse
+
+
+def _namespace(tape: _Tape) -> Namespace:
+    """:data:`~omr_gym.backend.MATH`'s operations, recorded (its name is ``"math"``: the float branches run)."""
+
+    def call(name: str) -> Callable[..., Any]:
+        function = getattr(MATH, name)
+
+        def record(*args: Any) -> Any:
+            if not any(isinstance(a, _Sym) for a in args):
+                return function(*args)  # constants fold, as the float code computes them
+            return tape.new(f"{tape.constant(function)}({', '.join(tape.operand(a) for a in args)})")
+
+        return record
+
+    def where(condition: Any, a: Any, b: Any) -> Any:
+        if not isinstance(condition, _Sym):
+            return a if condition else b
+        return tape.new(f"({tape.operand(a)} if {condition.name} else {tape.operand(b)})")
+
+    def maximum(a: Any, b: Any) -> Any:  # MATH's: b if b > a else a
+        if not (isinstance(a, _Sym) or isinstance(b, _Sym)):
+            return MATH.maximum(a, b)
+        x, y = tape.operand(a), tape.operand(b)
+        return tape.new(f"({y} if {y} > {x} else {x})")
+
+    def minimum(a: Any, b: Any) -> Any:  # MATH's: b if b < a else a
+        if not (isinstance(a, _Sym) or isinstance(b, _Sym)):
+            return MATH.minimum(a, b)
+        x, y = tape.operand(a), tape.operand(b)
+        return tape.new(f"({y} if {y} < {x} else {x})")
+
+    def logical_not(a: Any) -> Any:
+        return tape.new(f"(not {a.name})") if isinstance(a, _Sym) else MATH.logical_not(a)
+
+    def stack(values: Any) -> Any:
+        return tape.new(f"{tape.constant(MATH.stack)}(({', '.join(tape.operand(v) for v in values)},))")
+
+    def lookup(function: Callable[[Any, Namespace], Any], s: Any) -> Any:  # a call kept: function(s, MATH)
+        return tape.new(f"{tape.constant(function)}({tape.operand(s)}, {tape.constant(MATH)})")
+
+    def kept(function: Callable[..., Any]) -> Callable[..., Any]:  # a function the code calls, kept a call
+        def record(*args: Any) -> Any:
+            return tape.new(f"{tape.constant(function)}({', '.join(tape.operand(a) for a in args)})")
+
+        return record
+
+    names = ("sin", "cos", "arcsin", "arctan2", "sqrt", "abs", "floor", "ceil", "max3", "hypot")
+    return Namespace(
+        name="math",
+        **{n: call(n) for n in names},
+        where=where,
+        maximum=maximum,
+        minimum=minimum,
+        logical_not=logical_not,
+        stack=stack,
+        lookup=lookup,
+        kept=kept,
+    )
+
+
+def _symbols(tape: _Tape, like: Any, names: list[str]) -> tuple[Any, str]:
+    """Symbolic inputs shaped like ``like`` (a float or nested tuples), and the target that unpacks them."""
+    if isinstance(like, tuple):
+        parts = [_symbols(tape, item, names) for item in like]
+        values = tuple(p[0] for p in parts)
+        if hasattr(like, "_fields"):
+            values = new_named(type(like), values)
+        return values, "(" + ", ".join(p[1] for p in parts) + ",)"
+    name = f"a{len(names)}"
+    names.append(name)
+    return _Sym(tape, name), name
+
+
+def _written(tape: _Tape, value: Any) -> str:
+    """A returned value as an expression of the generated code (named tuples and dicts rebuilt as they were)."""
+    if type(value) is dict:
+        return "{" + "".join(f"{key!r}: {_written(tape, v)}, " for key, v in value.items()) + "}"
+    if isinstance(value, tuple):
+        inner = "(" + "".join(_written(tape, v) + ", " for v in value) + ")"
+        if type(value) is tuple:
+            return inner
+        return f"{tape.constant(new_named)}({tape.constant(type(value))}, {inner})"
+    return tape.operand(value)
+
+
+def compile_stage(function: Callable[..., Any], like: Sequence[Any], *, name: str) -> Callable[..., Any]:
+    """``function`` traced on symbolic inputs shaped like ``like``, compiled into one function.
+
+    Args:
+        function: the stage, ``function(xp, *inputs)``: every number it reads that is not an
+            input (gains, sizes, weights) is a constant of the compiled function.
+        like: example inputs: floats and (named) tuples of floats, or None for an argument the
+            compiled function takes and ignores (the stage passes None on); the compiled
+            function takes inputs of the same shapes.
+        name: the compiled function's name (in tracebacks).
+
+    Raises:
+        Untraceable: the stage needs a value of its inputs to run (an index, a NumPy call),
+            or has more than :data:`MAX_TESTS` nested tests on them.
+    """
+    constants: dict[str, Any] = {}
+
+    def inputs(tape: _Tape) -> tuple[list[Any], list[str]]:
+        """The symbolic inputs, and the lines that unpack the arguments into them (floats: the argument itself)."""
+        names: list[str] = []
+        values: list[Any] = []
+        lines: list[str] = []
+        for k, item in enumerate(like):
+            if item is None:
+                values.append(None)
+            elif isinstance(item, tuple):
+                value, target = _symbols(tape, item, names)
+                values.append(value)
+                lines.append(f"    {target} = i{k}")
+            else:
+                values.append(_Sym(tape, f"i{k}"))
+        return values, lines
+
+    def run(decisions: list[bool]) -> tuple[_Tape, Any, _Branch | None]:
+        tape = _Tape(decisions, constants)
+        symbols, _ = inputs(tape)
+        try:
+            return tape, function(_namespace(tape), *symbols), None
+        except _Branch as branch:
+            return tape, None, branch
+        except Untraceable:
+            raise
+        except Exception as error:  # NumPy or the code met a symbol where it needs a number
+            raise Untraceable(f"{name}: {type(error).__name__}: {error}") from None
+
+    def block(decisions: list[bool], indent: str) -> list[str]:
+        if len(decisions) > MAX_TESTS:
+            raise Untraceable(f"{name}: more than {MAX_TESTS} nested tests")
+        tape, result, branch = run(decisions)
+        start = 0
+        if decisions:  # the enclosing blocks wrote the lines up to the last decision
+            start = [i for i, line in enumerate(tape.lines) if line.startswith("#")][len(decisions) - 1] + 1
+        own = [indent + line for line in tape.lines[start:]]
+        if branch is None:
+            return [*own, f"{indent}return {_written(tape, result)}"]
+        return [
+            *own,
+            f"{indent}if {branch.condition}:",
+            *block([*decisions, True], indent + "    "),
+            f"{indent}else:",
+            *block([*decisions, False], indent + "    "),
+        ]
+
+    body = block([], "    ")
+    _, unpack = inputs(_Tape([], constants))
+    lines = [f"def {name}({', '.join(f'i{k}' for k in range(len(like)))}):", *unpack]
+    source = "\n".join([*lines, *body]) + "\n"
+    namespace: dict[str, Any] = dict(constants)
+    exec(compile(source, f"<omr_gym.kernel {name}>", "exec"), namespace)
+    compiled = namespace[name]
+    compiled.__source__ = source  # for a reader: print(env.unwrapped._stages.law.__source__)
+    return compiled
+
+
+#: Nested tests on symbolic values a stage may make (the env's make at most three).
+MAX_TESTS = 8
+
+
+class _TracedPath:
+    """A path as :meth:`Path.frame` sees it while being traced: its t(s) look-up stays a call."""
+
+    frame = Path.frame
+
+    def __init__(self, path: Path, xp: Namespace) -> None:
+        self.wrap, self.curve, self.orientation = path.wrap, path.curve, path.orientation
+        self.length, self.closed = path.length, path.closed
+        parameter = path.parameter
+
+        def look_up(s: Any, _: Namespace) -> Any:
+            return xp.lookup(parameter, s)
+
+        self.parameter = look_up
+
+
+def traced_path(path: Path, xp: Namespace) -> Any:
+    """``path`` for tracing with ``xp``; raises :class:`Untraceable` for a path with its own ``frame``."""
+    if type(path).frame is not Path.frame:
+        raise Untraceable(f"{type(path).__name__} has its own frame()")
+    return _TracedPath(path, xp)
+
+
+class Stages(NamedTuple):
+    """The single env's three stages on floats, each compiled where it traces (:func:`env_stages`).
+
+    ``law(state)`` is :func:`~omr_gym.dynamics.evaluate_law` on the env's path and config;
+    ``cost(ev, u_R, q_limit)`` is :func:`~omr_gym.cost.stage_cost` (``q_limit``: None on the
+    paper's robot, a perturbed robot's true limit otherwise); ``move(state, u_R, law, drive)``
+    is :func:`~omr_gym.dynamics.advance` with the env's saturation strategy;
+    ``info(state, ev, u_feasible, step, cost, u_R, k_s, action, off_path, path_end)`` is
+    :func:`~omr_gym.info.nominal_step_info` with the robot's q_max and L_w (the paper's
+    robot only).
+    """
+
+    law: Callable[[State], LawEvaluation]
+    cost: Callable[[LawEvaluation, float, float | None], StageCost]
+    move: Callable[[State, float, LawOutput, Drive], Advance]
+    info: Callable[..., dict[str, Any]]
+
+
+def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, nominal: bool) -> Stages:
+    """The stages of a single env with ``config`` on ``path``: compiled, or the functions themselves.
+
+    The law is compiled for every robot (it runs at the measured pose); the cost and the
+    motion only for the paper's robot (``nominal``), whose limit and wheels are constants.
+    A stage that does not trace is its own function, bound to the same arguments.
+    """
+    law: Callable[..., Any] = functools.partial(_law, path, config)
+    cost: Callable[..., Any] = functools.partial(_cost, config)
+    move: Callable[..., Any] = functools.partial(_move, config, saturation)
+    robot = config.robot
+    info: Callable[..., Any] = functools.partial(_info, robot.q_max, robot.wheel_distance)
+    state = State(0.0, 0.0, 0.0, 0.0)
+    ev = evaluate_law(state, path, config, MATH)
+    try:
+        law = compile_stage(lambda xp, s: evaluate_law(s, traced_path(path, xp), config, xp), [state], name="law")
+    except Untraceable:
+        pass
+    if nominal:
+        drive = ideal_drive(config.robot)
+        try:
+            cost = compile_stage(lambda xp, e, u, _: stage_cost(config, e, u, xp, None), [ev, 0.0, None], name="cost")
+            move = compile_stage(
+                lambda xp, s, u, g, _: advance(s, u, g, config, _kept(saturation, xp), drive, xp),
+                [state, 0.0, ev.law, None],
+                name="move",
+            )  # fmt: skip
+            step = advance(state, 0.0, ev.law, config, saturation, drive, MATH)
+            info = compile_stage(
+                lambda xp, s, e, f, m, c, u, k, a, o, p: nominal_step_info(
+                    s, e, f, m, c, u, k, a, o, p, robot.q_max, robot.wheel_distance, xp
+                ),
+                [state, ev, 0.0, step, stage_cost(config, ev, 0.0, MATH), 0.0, 0.0, 0.0, False, False],
+                name="info",
+            )
+        except Untraceable:
+            cost = functools.partial(_cost, config)
+            move = functools.partial(_move, config, saturation)
+            info = functools.partial(_info, robot.q_max, robot.wheel_distance)
+    return Stages(law, cost, move, info)
+
+
+def _kept(saturation: SaturationFn | None, xp: Namespace) -> SaturationFn | None:
+    """The strategy as the traced motion calls it: a call in the compiled code (it runs NumPy)."""
+    return None if saturation is None else xp.kept(saturation)
+
+
+def _info(
+    q_max: float,
+    wheel_distance: float,
+    state: State,
+    ev: LawEvaluation,
+    u_feasible: float,
+    step: Advance,
+    cost: StageCost,
+    u_R: float,
+    k_s: float,
+    action: float,
+    off_path: bool,
+    path_end: bool,
+) -> dict[str, Any]:
+    return nominal_step_info(
+        state, ev, u_feasible, step, cost, u_R, k_s, action, off_path, path_end, q_max, wheel_distance, MATH
+    )
+
+
+def _law(path: Path, config: EnvConfig, state: State) -> LawEvaluation:
+    return evaluate_law(state, path, config, MATH)
+
+
+def _cost(config: EnvConfig, ev: LawEvaluation, u_R: float, q_limit: float | None) -> StageCost:
+    return stage_cost(config, ev, u_R, MATH, q_limit)
+
+
+def _move(
+    config: EnvConfig, saturation: SaturationFn | None, state: State, u_R: float, law: LawOutput, drive: Drive
+) -> Advance:
+    return advance(state, u_R, law, config, saturation, drive, MATH)
