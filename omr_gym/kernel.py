@@ -27,8 +27,10 @@ pickled and compiles them again after), kept per configuration and path object.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
-from collections.abc import Callable, Sequence
+import re
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NamedTuple
 
 from omr_gym.backend import MATH, Namespace, new_named
@@ -282,18 +284,34 @@ def compile_stage(function: Callable[..., Any], like: Sequence[Any], *, name: st
             start = [i for i, line in enumerate(tape.lines) if line.startswith("#")][len(decisions) - 1] + 1
         own = [indent + line for line in tape.lines[start:]]
         if branch is None:
-            return [*own, f"{indent}return {_written(tape, result)}"]
-        return [
-            *own,
-            f"{indent}if {branch.condition}:",
-            *block([*decisions, True], indent + "    "),
-            f"{indent}else:",
-            *block([*decisions, False], indent + "    "),
-        ]
+            lines = [*own, f"{indent}return {_written(tape, result)}"]
+        else:
+            lines = [
+                *own,
+                f"{indent}if {branch.condition}:",
+                *block([*decisions, True], indent + "    "),
+                f"{indent}else:",
+                *block([*decisions, False], indent + "    "),
+            ]
+        if not decisions:
+            return lines
+        # The runs number their values alike: a block's own values get the block's suffix, so
+        # that every name of the compiled function is defined once.
+        suffix = "_" + "".join("1" if d else "0" for d in decisions)
+        own_names = {m[2] for m in map(_DEFINITION.match, tape.lines[start:]) if m}
+        if not own_names:
+            return lines
+        rename = re.compile(r"\b(" + "|".join(sorted(own_names)) + r")\b")
+        return [rename.sub(lambda m: m[1] + suffix, line) for line in lines]
 
-    body = block([], "    ")
-    _, unpack = inputs(_Tape([], constants))
-    lines = [f"def {name}({', '.join(f'i{k}' for k in range(len(like)))}):", *unpack]
+    body = _inlined(block([], "    "))
+    used = set(_NAME.findall("\n".join(body)))
+    lines = [f"def {name}({', '.join(f'i{k}' for k in range(len(like)))}):"]
+    leaves = 0
+    for k, item in enumerate(like):
+        if isinstance(item, tuple):
+            lines += _unpacking(f"i{k}", item, used, itertools.count(leaves))
+            leaves += _size(item)
     source = "\n".join([*lines, *body]) + "\n"
     namespace: dict[str, Any] = dict(constants)
     exec(compile(source, f"<omr_gym.kernel {name}>", "exec"), namespace)
@@ -304,6 +322,69 @@ def compile_stage(function: Callable[..., Any], like: Sequence[Any], *, name: st
 
 #: Nested tests on symbolic values a stage may make (the env's make at most three).
 MAX_TESTS = 8
+
+_NAME = re.compile(r"\b(?:a\d+|v\d+(?:_[01]+)?)\b")
+_DEFINITION = re.compile(r"^(\s*)(v\d+(?:_[01]+)?) = (.*)$")
+
+
+def _inlined(lines: list[str]) -> list[str]:
+    """The lines with every value used once written into its use: fewer stores and loads, the same operations.
+
+    Every recorded operation is pure (float arithmetic, the namespace's functions, the kept
+    calls), so computing one inside the expression that uses it computes the same value.
+    A name defined in both sides of a branch is left as it is.
+    """
+    lines = list(lines)
+    definitions: dict[str, list[int]] = {}
+    for i, line in enumerate(lines):
+        match = _DEFINITION.match(line)
+        if match:
+            definitions.setdefault(match[2], []).append(i)
+    uses: dict[str, int] = {}
+    for line in lines:
+        match = _DEFINITION.match(line)
+        for token in _NAME.findall(match[3] if match else line):
+            uses[token] = uses.get(token, 0) + 1
+    once = [(at[0], name) for name, at in definitions.items() if len(at) == 1 and uses.get(name) == 1]
+    for at, name in sorted(once, reverse=True):  # the last first: its use already holds the later ones
+        expression = _DEFINITION.match(lines[at])[3]  # type: ignore[index]
+        token = re.compile(rf"\b{name}\b")
+        for j in range(at + 1, len(lines)):
+            if token.search(lines[j]):
+                lines[j] = token.sub(lambda _, e=expression: f"({e})", lines[j], count=1)
+                lines[at] = ""
+                break
+    return [line for line in lines if line]
+
+
+def _size(like: Any) -> int:
+    """The floats in an input shaped like ``like``."""
+    return sum(_size(item) for item in like) if isinstance(like, tuple) else 1
+
+
+def _unpacking(argument: str, like: tuple[Any, ...], used: set[str], names: Iterator[int]) -> list[str]:
+    """The lines that take an input's used floats out of ``argument``: unpacked whole, or indexed when few are used.
+
+    ``names`` counts the inputs' names on (``a0``, ``a1``, ...) as :func:`_symbols` gave them.
+    """
+    leaves: list[tuple[str, str]] = []  # (name, index path)
+
+    def walk(item: Any, path: str) -> str:
+        if isinstance(item, tuple):
+            return "(" + "".join(walk(sub, f"{path}[{j}]") + ", " for j, sub in enumerate(item)) + ")"
+        name = f"a{next(names)}"
+        leaves.append((name, path))
+        return name if name in used else "_"
+
+    target = walk(like, "")
+    wanted = [(name, path) for name, path in leaves if name in used]
+    if not wanted:
+        return []
+    unpack_cost = 1 + target.count("(") + len(leaves)  # UNPACK_SEQUENCEs and a store per float
+    index_cost = sum(2 + 2 * path.count("[") for _, path in wanted)  # loads, subscripts and a store
+    if unpack_cost <= index_cost:
+        return [f"    {target} = {argument}"]
+    return [f"    {name} = {argument}{path}" for name, path in wanted]
 
 
 class _TracedPath:
