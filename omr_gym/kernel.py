@@ -351,10 +351,15 @@ def _inlined(lines: list[str]) -> list[str]:
         token = re.compile(rf"\b{name}\b")
         for j in range(at + 1, len(lines)):
             if token.search(lines[j]):
-                lines[j] = token.sub(lambda _, e=expression: f"({e})", lines[j], count=1)
+                lines[j] = token.sub(_literally(f"({expression})"), lines[j], count=1)
                 lines[at] = ""
                 break
     return [line for line in lines if line]
+
+
+def _literally(text: str) -> Callable[[re.Match[str]], str]:
+    """A replacement for ``re.sub`` that inserts ``text`` as it is (no escapes read)."""
+    return lambda _: text
 
 
 def _size(like: Any) -> int:
