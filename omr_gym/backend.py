@@ -168,6 +168,8 @@ MATH = Namespace(
     logical_not=operator.not_,
     stack=_stack,
     hypot=math.hypot,
+    index=int,  # floats only: a table look-up's interval
+    take=operator.getitem,  # floats only: an entry of a list
 )
 
 _CASADI = None

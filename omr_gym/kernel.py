@@ -191,7 +191,10 @@ def _namespace(tape: _Tape) -> Namespace:
 
         return record
 
-    names = ("sin", "cos", "arcsin", "arctan2", "sqrt", "abs", "floor", "ceil", "max3", "hypot")
+    def take(values: Any, index: Any) -> Any:  # values[index], the list a constant
+        return tape.new(f"{tape.constant(values)}[{tape.operand(index)}]")
+
+    names = ("sin", "cos", "arcsin", "arctan2", "sqrt", "abs", "floor", "ceil", "max3", "hypot", "index")
     return Namespace(
         name="math",
         **{n: call(n) for n in names},
@@ -202,6 +205,7 @@ def _namespace(tape: _Tape) -> Namespace:
         stack=stack,
         lookup=lookup,
         kept=kept,
+        take=take,
     )
 
 
@@ -393,11 +397,11 @@ def _unpacking(argument: str, like: tuple[Any, ...], used: set[str], names: Iter
 
 
 class _TracedPath:
-    """A path as :meth:`Path.frame` sees it while being traced: its t(s) look-up stays a call."""
+    """A path as :meth:`Path.frame` sees it while being traced; with ``kept``, its t(s) look-up stays a call."""
 
     frame = Path.frame
 
-    def __init__(self, path: Path, xp: Namespace) -> None:
+    def __init__(self, path: Path, xp: Namespace, kept: bool) -> None:
         self.wrap, self.curve, self.orientation = path.wrap, path.curve, path.orientation
         self.length, self.closed = path.length, path.closed
         parameter = path.parameter
@@ -405,14 +409,18 @@ class _TracedPath:
         def look_up(s: Any, _: Namespace) -> Any:
             return xp.lookup(parameter, s)
 
-        self.parameter = look_up
+        self.parameter = look_up if kept else parameter
 
 
-def traced_path(path: Path, xp: Namespace) -> Any:
-    """``path`` for tracing with ``xp``; raises :class:`Untraceable` for a path with its own ``frame``."""
+def traced_path(path: Path, xp: Namespace, kept: bool = False) -> Any:
+    """``path`` for tracing with ``xp`` (``kept``: its t(s) a call).
+
+    Raises:
+        Untraceable: the path has its own ``frame``.
+    """
     if type(path).frame is not Path.frame:
         raise Untraceable(f"{type(path).__name__} has its own frame()")
-    return _TracedPath(path, xp)
+    return _TracedPath(path, xp, kept)
 
 
 class Stages(NamedTuple):
@@ -447,10 +455,14 @@ def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, n
     info: Callable[..., Any] = functools.partial(_info, robot.q_max, robot.wheel_distance)
     state = State(0.0, 0.0, 0.0, 0.0)
     ev = evaluate_law(state, path, config, MATH)
-    try:
-        law = compile_stage(lambda xp, s: evaluate_law(s, traced_path(path, xp), config, xp), [state], name="law")
-    except Untraceable:
-        pass
+    for kept in (False, True):  # the t(s) look-up traced too where it can be, else kept a call
+        try:
+            law = compile_stage(
+                lambda xp, s, k=kept: evaluate_law(s, traced_path(path, xp, k), config, xp), [state], name="law"
+            )
+            break
+        except Untraceable:
+            pass
     if nominal:
         drive = ideal_drive(config.robot)
         try:

@@ -363,14 +363,12 @@ class _FourierMap:
         if xp.name == "math":  # first: the single env's look-up at every step
             if self._value_list is None:
                 self._build_lists()
-            values, slopes = self._value_list, self._slope_list
+            values, slopes, take = self._value_list, self._slope_list, xp.take
             u = s / self._h
-            i = int(u)
-            if i >= self._size:  # min(int(u), size - 1): s = L exactly, or round-off above it
-                i = self._size - 1
+            i = xp.minimum(xp.index(u), self._size - 1)  # s = L exactly, or round-off above it: the last interval
             tau = u - i
-            v0, v1 = values[i], values[i + 1]
-            m0, m1 = slopes[i], slopes[i + 1]
+            v0, v1 = take(values, i), take(values, i + 1)  # (namespace operations: omr_gym.kernel traces them)
+            m0, m1 = take(slopes, i), take(slopes, i + 1)
         elif xp.name == "casadi":
             return self.series(s, xp)
         else:
