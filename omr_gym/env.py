@@ -11,7 +11,7 @@ import numpy as np
 from omr_gym.backend import MATH, Triple, new_named
 from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
-from omr_gym.control_law import LawOutput, max_feasible_speed, tracking_errors
+from omr_gym.control_law import LawOutput, tracking_errors
 from omr_gym.cost import StageCost, over_limit
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, State, drive_wheels, ideal_drive
 from omr_gym.info import float_info, float_truth
@@ -240,13 +240,12 @@ class OMRPathFollowEnv(gym.Env):
             noise = plant.noise(_FIRST, (self.np_random,))[:, 0].tolist()
             measured = State(*measure(state.x, state.y, state.theta, noise, plant.settings), state.s)
         self._measured = measured
-        self._ev = ev = self._stages.law(measured)
-        true_ev = ev
+        ev, self._u_feasible = self._stages.law(measured)
+        self._ev = true_ev = ev
         if plant is not None:
             x_e, y_e, theta_e = tracking_errors(state.x, state.y, state.theta, ev.frame, MATH)
             true_ev = ev._replace(x_e=x_e, y_e=y_e, theta_e=theta_e)
         self._true_ev = true_ev
-        self._u_feasible = max_feasible_speed(ev.law, self._q_max, MATH)
         return true_ev
 
     def _info(

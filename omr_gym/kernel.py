@@ -33,15 +33,20 @@ import re
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from omr_gym.backend import MATH, Namespace, new_named
 from omr_gym.config import EnvConfig
-from omr_gym.control_law import LawOutput
+from omr_gym.control_law import LawOutput, max_feasible_speed
 from omr_gym.cost import StageCost, stage_cost
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, SaturationFn, State, advance, evaluate_law, ideal_drive
 from omr_gym.info import nominal_step_info
 from omr_gym.paths import Path
 
 __all__ = ["Stages", "Untraceable", "compile_stage", "env_stages", "traced_path"]
+
+
+_FLOAT64 = np.dtype(float)
 
 
 class Untraceable(Exception):
@@ -179,8 +184,9 @@ def _namespace(tape: _Tape) -> Namespace:
     def logical_not(a: Any) -> Any:
         return tape.new(f"(not {a.name})") if isinstance(a, _Sym) else MATH.logical_not(a)
 
-    def stack(values: Any) -> Any:
-        return tape.new(f"{tape.constant(MATH.stack)}(({', '.join(tape.operand(v) for v in values)},))")
+    def stack(values: Any) -> Any:  # MATH's: np.array(values, float64), called without its Python wrapper
+        array, dtype = tape.constant(np.array), tape.constant(_FLOAT64)
+        return tape.new(f"{array}(({', '.join(tape.operand(v) for v in values)},), {dtype})")
 
     def lookup(function: Callable[[Any, Namespace], Any], s: Any) -> Any:  # a call kept: function(s, MATH)
         return tape.new(f"{tape.constant(function)}({tape.operand(s)}, {tape.constant(MATH)})")
@@ -426,7 +432,8 @@ def traced_path(path: Path, xp: Namespace, kept: bool = False) -> Any:
 class Stages(NamedTuple):
     """The single env's three stages on floats, each compiled where it traces (:func:`env_stages`).
 
-    ``law(state)`` is :func:`~omr_gym.dynamics.evaluate_law` on the env's path and config;
+    ``law(state)`` is :func:`~omr_gym.dynamics.evaluate_law` on the env's path and config
+    and the largest feasible u_R there (:func:`~omr_gym.control_law.max_feasible_speed`);
     ``cost(ev, u_R, q_limit)`` is :func:`~omr_gym.cost.stage_cost` (``q_limit``: None on the
     paper's robot, a perturbed robot's true limit otherwise); ``move(state, u_R, law, drive)``
     is :func:`~omr_gym.dynamics.advance` with the env's saturation strategy;
@@ -435,7 +442,7 @@ class Stages(NamedTuple):
     robot only).
     """
 
-    law: Callable[[State], LawEvaluation]
+    law: Callable[[State], tuple[LawEvaluation, float]]
     cost: Callable[[LawEvaluation, float, float | None], StageCost]
     move: Callable[[State, float, LawOutput, Drive], Advance]
     info: Callable[..., dict[str, Any]]
@@ -458,7 +465,7 @@ def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, n
     for kept in (False, True):  # the t(s) look-up traced too where it can be, else kept a call
         try:
             law = compile_stage(
-                lambda xp, s, k=kept: evaluate_law(s, traced_path(path, xp, k), config, xp), [state], name="law"
+                lambda xp, s, k=kept: _law(traced_path(path, xp, k), config, s, xp), [state], name="law"
             )
             break
         except Untraceable:
@@ -511,8 +518,10 @@ def _info(
     )
 
 
-def _law(path: Path, config: EnvConfig, state: State) -> LawEvaluation:
-    return evaluate_law(state, path, config, MATH)
+def _law(path: Path, config: EnvConfig, state: State, xp: Namespace = MATH) -> tuple[LawEvaluation, float]:
+    """The law at ``state`` and the largest feasible u_R there (m/s)."""
+    ev = evaluate_law(state, path, config, xp)
+    return ev, max_feasible_speed(ev.law, config.robot.q_max, xp)
 
 
 def _cost(config: EnvConfig, ev: LawEvaluation, u_R: float, q_limit: float | None) -> StageCost:
