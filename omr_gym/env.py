@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 
 from omr_gym.backend import MATH, Triple, new_named
-from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
+from omr_gym.closed_loop import draw_path, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import LawOutput, tracking_errors
 from omr_gym.cost import StageCost, over_limit
@@ -212,7 +212,7 @@ class OMRPathFollowEnv(gym.Env):
         believed = None if plant is None else self._plant_step(ev, u_act, moved, drive)
         s = float(s)
         true_new = self._sense(new_named(State, (float(x), float(y), float(theta), s)))
-        off_path, path_end = episode_end(cfg, self.path, true_new, s, MATH)
+        off_path, path_end = stages.end(true_new, s)
         # the u_R chosen is info["action"] (under a delay it acts later)
         info = self._info(ev.law, u_act, moved, believed, cost, u_R, off_path, path_end)
         if self.render_mode == "human":
@@ -267,19 +267,19 @@ class OMRPathFollowEnv(gym.Env):
         instant, u_R acting, the step, the perturbed robot's believed (applied, body) (None
         on the paper's robot), its cost, the u_R chosen and the episode-end flags.
         """
-        x, y, theta, s = self._measured  # type: ignore[misc]
         ev, plant = self._ev, self._plant
         assert ev is not None
-        if plant is None:  # the measured keys are the true ones: shared, not copied
-            q_max, wheel_distance = self._q_max, self._wheel_distance
-            if law is None or moved is None or cost is None:  # at reset: nothing has moved yet
-                a = np.array((x, y, theta, ev.x_e, ev.y_e, ev.theta_e, *_NOMINAL_AT_REST), _FLOAT64)
-                pose, errors, wheels, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:]
-                truth = float_truth(pose, errors, q_max, wheel_distance, traction, wheels, wheels, wheels, body, False)
-                return float_info(s, pose, errors, self._u_feasible, truth)
+        if plant is None and law is not None and cost is not None:  # a step of the paper's robot: one stage
             return self._stages.info(
                 self._measured, ev, self._u_feasible, moved, cost, u_act, law.k_s, action, off_path, path_end
             )
+        x, y, theta, s = self._measured  # type: ignore[misc]
+        if plant is None:  # at reset: nothing has moved yet; the measured keys are the true ones (shared)
+            q_max, wheel_distance = self._q_max, self._wheel_distance
+            a = np.array((x, y, theta, ev.x_e, ev.y_e, ev.theta_e, *_NOMINAL_AT_REST), _FLOAT64)
+            pose, errors, wheels, body, traction = a[:3], a[3:6], a[6:9], a[9:12], a[12:]
+            truth = float_truth(pose, errors, q_max, wheel_distance, traction, wheels, wheels, wheels, body, False)
+            return float_info(s, pose, errors, self._u_feasible, truth)
         state, tev, drive = self._state, self._true_ev, self._drive
         assert state is not None and tev is not None
         q_max = drive.limit_ratio * self.config.robot.q_max  # the true limit

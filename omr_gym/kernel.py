@@ -36,11 +36,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from omr_gym.backend import MATH, Namespace, new_named
+from omr_gym.closed_loop import episode_end
 from omr_gym.config import EnvConfig
 from omr_gym.control_law import LawOutput, max_feasible_speed
 from omr_gym.cost import StageCost, stage_cost
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, SaturationFn, State, advance, evaluate_law, ideal_drive
-from omr_gym.info import nominal_step_info
+from omr_gym.info import EpisodeEnd, nominal_step_info
 from omr_gym.paths import Path
 
 __all__ = ["Stages", "Untraceable", "compile_stage", "env_stages", "traced_path"]
@@ -439,13 +440,14 @@ class Stages(NamedTuple):
     is :func:`~omr_gym.dynamics.advance` with the env's saturation strategy;
     ``info(state, ev, u_feasible, step, cost, u_R, k_s, action, off_path, path_end)`` is
     :func:`~omr_gym.info.nominal_step_info` with the robot's q_max and L_w (the paper's
-    robot only).
+    robot only); ``end(ev, s)`` is :func:`~omr_gym.closed_loop.episode_end` on the env's path.
     """
 
     law: Callable[[State], tuple[LawEvaluation, float]]
     cost: Callable[[LawEvaluation, float, float | None], StageCost]
     move: Callable[[State, float, LawOutput, Drive], Advance]
     info: Callable[..., dict[str, Any]]
+    end: Callable[[LawEvaluation, float], EpisodeEnd]
 
 
 def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, nominal: bool) -> Stages:
@@ -462,6 +464,11 @@ def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, n
     info: Callable[..., Any] = functools.partial(_info, robot.q_max, robot.wheel_distance)
     state = State(0.0, 0.0, 0.0, 0.0)
     ev = evaluate_law(state, path, config, MATH)
+    end: Callable[..., Any] = functools.partial(_end, config, path)
+    try:
+        end = compile_stage(lambda xp, e, s: episode_end(config, path, e, s, xp), [ev, 0.0], name="end")
+    except Untraceable:
+        pass
     for kept in (False, True):  # the t(s) look-up traced too where it can be, else kept a call
         try:
             law = compile_stage(
@@ -491,7 +498,7 @@ def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, n
             cost = functools.partial(_cost, config)
             move = functools.partial(_move, config, saturation)
             info = functools.partial(_info, robot.q_max, robot.wheel_distance)
-    return Stages(law, cost, move, info)
+    return Stages(law, cost, move, info, end)
 
 
 def _kept(saturation: SaturationFn | None, xp: Namespace) -> SaturationFn | None:
@@ -516,6 +523,10 @@ def _info(
     return nominal_step_info(
         state, ev, u_feasible, step, cost, u_R, k_s, action, off_path, path_end, q_max, wheel_distance, MATH
     )
+
+
+def _end(config: EnvConfig, path: Path, ev: LawEvaluation, s: float) -> EpisodeEnd:
+    return episode_end(config, path, ev, s, MATH)
 
 
 def _law(path: Path, config: EnvConfig, state: State, xp: Namespace = MATH) -> tuple[LawEvaluation, float]:
