@@ -76,6 +76,7 @@ NUMPY = Namespace(
 )
 
 _FLOAT64 = np.dtype(float)
+_FLOAT32 = np.dtype(np.float32)
 
 
 class Columns(tuple):
@@ -170,6 +171,7 @@ MATH = Namespace(
     hypot=math.hypot,
     index=int,  # floats only: a table look-up's interval
     take=operator.getitem,  # floats only: an entry of a list
+    float32=lambda values: np.array(values, _FLOAT32),  # floats only: an observation
 )
 
 _CASADI = None

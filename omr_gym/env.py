@@ -16,7 +16,7 @@ from omr_gym.cost import StageCost, over_limit
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, State, drive_wheels, ideal_drive
 from omr_gym.info import float_info, float_truth
 from omr_gym.kernel import Stages, env_stages
-from omr_gym.observation import action_space, float_observer, observation_space, speed_from_action
+from omr_gym.observation import action_space, observation_space, speed_from_action
 from omr_gym.paths import Path
 from omr_gym.perturbation import PlantState, measure
 from omr_gym.saturation import saturation_function
@@ -141,7 +141,6 @@ class OMRPathFollowEnv(gym.Env):
         self.action_space = action_space(self.config)
         self._obs_low = self.observation_space.low.tolist()
         self._obs_high = self.observation_space.high.tolist()
-        self._observer = float_observer(self.config, self._obs_low, self._obs_high)  # bound once
         self._unit_actions = self.config.action_scale is ActionScale.UNIT
         self._u_max = self.config.u_max
         self._standstill = 0  # consecutive steps at a standstill (closed_loop.standstill_steps)
@@ -309,7 +308,7 @@ class OMRPathFollowEnv(gym.Env):
 
     def _compiled_stages(self) -> Stages:
         self._stages_path = self.path
-        return env_stages(self.config, self.path, self._saturation, self._plant is None)
+        return env_stages(self.config, self.path, self._saturation, self._plant is None, self._obs_low, self._obs_high)
 
     def __getstate__(self) -> dict[str, Any]:
         """The env without its compiled stages (code does not pickle); :meth:`__setstate__` compiles them again."""
@@ -326,7 +325,7 @@ class OMRPathFollowEnv(gym.Env):
         measured, ev, plant = self._measured, self._ev, self._plant
         assert measured is not None and ev is not None
         history = plant.in_flight[0].tolist() if self._history and plant is not None else None
-        return self._observer(self.path, ev, measured.theta, measured.s, self._u_feasible, history)
+        return self._stages.observe(ev, measured.theta, measured.s, self._u_feasible, history)
 
     def _check_action(self, action: Any) -> float:
         if isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f":

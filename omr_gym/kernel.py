@@ -37,17 +37,18 @@ import numpy as np
 
 from omr_gym.backend import MATH, Namespace, new_named
 from omr_gym.closed_loop import episode_end
-from omr_gym.config import EnvConfig
+from omr_gym.config import EnvConfig, Observation
 from omr_gym.control_law import LawOutput, max_feasible_speed
 from omr_gym.cost import StageCost, stage_cost
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, SaturationFn, State, advance, evaluate_law, ideal_drive
 from omr_gym.info import EpisodeEnd, nominal_step_info
+from omr_gym.observation import observe
 from omr_gym.paths import Path
 
 __all__ = ["Stages", "Untraceable", "compile_stage", "env_stages", "traced_path"]
 
 
-_FLOAT64 = np.dtype(float)
+_FLOAT64, _FLOAT32 = np.dtype(float), np.dtype(np.float32)
 
 
 class Untraceable(Exception):
@@ -185,6 +186,10 @@ def _namespace(tape: _Tape) -> Namespace:
     def logical_not(a: Any) -> Any:
         return tape.new(f"(not {a.name})") if isinstance(a, _Sym) else MATH.logical_not(a)
 
+    def float32(values: Any) -> Any:  # MATH's: np.array(values, float32), called without its Python wrapper
+        array, dtype = tape.constant(np.array), tape.constant(_FLOAT32)
+        return tape.new(f"{array}(({', '.join(tape.operand(v) for v in values)},), {dtype})")
+
     def stack(values: Any) -> Any:  # MATH's: np.array(values, float64), called without its Python wrapper
         array, dtype = tape.constant(np.array), tape.constant(_FLOAT64)
         return tape.new(f"{array}(({', '.join(tape.operand(v) for v in values)},), {dtype})")
@@ -213,6 +218,7 @@ def _namespace(tape: _Tape) -> Namespace:
         lookup=lookup,
         kept=kept,
         take=take,
+        float32=float32,
     )
 
 
@@ -440,7 +446,9 @@ class Stages(NamedTuple):
     is :func:`~omr_gym.dynamics.advance` with the env's saturation strategy;
     ``info(state, ev, u_feasible, step, cost, u_R, k_s, action, off_path, path_end)`` is
     :func:`~omr_gym.info.nominal_step_info` with the robot's q_max and L_w (the paper's
-    robot only); ``end(ev, s)`` is :func:`~omr_gym.closed_loop.episode_end` on the env's path.
+    robot only); ``end(ev, s)`` is :func:`~omr_gym.closed_loop.episode_end` on the env's path;
+    ``observe(ev, theta, s, u_feasible, history)`` is :func:`~omr_gym.observation.observe`
+    with the env's bounds (compiled where the observation has no commands in flight).
     """
 
     law: Callable[[State], tuple[LawEvaluation, float]]
@@ -448,13 +456,17 @@ class Stages(NamedTuple):
     move: Callable[[State, float, LawOutput, Drive], Advance]
     info: Callable[..., dict[str, Any]]
     end: Callable[[LawEvaluation, float], EpisodeEnd]
+    observe: Callable[[LawEvaluation, float, float, float, Any], np.ndarray]
 
 
-def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, nominal: bool) -> Stages:
+def env_stages(
+    config: EnvConfig, path: Path, saturation: SaturationFn | None, nominal: bool, low: list[float], high: list[float]
+) -> Stages:
     """The stages of a single env with ``config`` on ``path``: compiled, or the functions themselves.
 
     The law is compiled for every robot (it runs at the measured pose); the cost and the
     motion only for the paper's robot (``nominal``), whose limit and wheels are constants.
+    ``low`` and ``high`` are the observation space's bounds.
     A stage that does not trace is its own function, bound to the same arguments.
     """
     law: Callable[..., Any] = functools.partial(_law, path, config)
@@ -464,6 +476,16 @@ def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, n
     info: Callable[..., Any] = functools.partial(_info, robot.q_max, robot.wheel_distance)
     state = State(0.0, 0.0, 0.0, 0.0)
     ev = evaluate_law(state, path, config, MATH)
+    observing: Callable[..., Any] = functools.partial(_observe, config, path, low, high)
+    if config.observation is not Observation.EXTENDED_HISTORY:
+        try:
+            observing = compile_stage(
+                lambda xp, e, th, s, f, h: observe(config, traced_path(path, xp), e, th, s, f, low, high, xp, h),
+                [ev, 0.0, 0.0, 0.0, None],
+                name="observe",
+            )
+        except Untraceable:
+            pass
     end: Callable[..., Any] = functools.partial(_end, config, path)
     try:
         end = compile_stage(lambda xp, e, s: episode_end(config, path, e, s, xp), [ev, 0.0], name="end")
@@ -498,7 +520,7 @@ def env_stages(config: EnvConfig, path: Path, saturation: SaturationFn | None, n
             cost = functools.partial(_cost, config)
             move = functools.partial(_move, config, saturation)
             info = functools.partial(_info, robot.q_max, robot.wheel_distance)
-    return Stages(law, cost, move, info, end)
+    return Stages(law, cost, move, info, end, observing)
 
 
 def _kept(saturation: SaturationFn | None, xp: Namespace) -> SaturationFn | None:
@@ -523,6 +545,20 @@ def _info(
     return nominal_step_info(
         state, ev, u_feasible, step, cost, u_R, k_s, action, off_path, path_end, q_max, wheel_distance, MATH
     )
+
+
+def _observe(
+    config: EnvConfig,
+    path: Path,
+    low: list[float],
+    high: list[float],
+    ev: LawEvaluation,
+    theta: float,
+    s: float,
+    u_feasible: float,
+    history: Any,
+) -> np.ndarray:
+    return observe(config, path, ev, theta, s, u_feasible, low, high, MATH, history)
 
 
 def _end(config: EnvConfig, path: Path, ev: LawEvaluation, s: float) -> EpisodeEnd:

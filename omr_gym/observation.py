@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from gymnasium import spaces
 
-from omr_gym.backend import MATH, NUMPY, Namespace, Value
+from omr_gym.backend import NUMPY, Namespace, Value
 from omr_gym.config import ActionScale, EnvConfig, Observation
 from omr_gym.dynamics import LawEvaluation
 from omr_gym.paths import Path
@@ -19,7 +18,6 @@ __all__ = [
     "LOOKAHEAD",
     "action_from_speed",
     "action_space",
-    "float_observer",
     "observation_space",
     "observe",
     "speed_from_action",
@@ -121,68 +119,13 @@ def observe(
             obs += history
         if len(obs) != len(low) or len(low) != len(high):
             raise ValueError(f"{len(obs)} observation values for bounds of length {len(low)} and {len(high)}")
-        # min(max(o, lo), hi) written out: the same floats (NaN passes through) without the
-        # builtin calls; zip's strict check done once above (its keyword costs more than the
-        # clip of three values, and a loop less than a comprehension's function call).
-        clipped = []
-        for o, lo, h in zip(obs, low, high):  # noqa: B905 (lengths checked above)
-            clipped.append(h if h < (m := lo if lo > o else o) else m)
-        return np.array(clipped, _FLOAT32)
+        # min(max(o, lo), hi) with the namespace's maximum and minimum (NaN passes through), so
+        # that the single env's compiled stage traces it (omr_gym.kernel); zip's strict check
+        # done once above.
+        maximum, minimum = xp.maximum, xp.minimum
+        return xp.float32([minimum(maximum(o, lo), h) for o, lo, h in zip(obs, low, high)])  # noqa: B905
     values = xp.stack(obs)
     if history is not None and np.shape(history)[-1]:
         values = np.concatenate([values, history], axis=-1)
     np.maximum(values, low, out=values)  # np.clip's result, without its Python wrapper
     return np.minimum(values, high, out=values).astype(np.float32)
-
-
-#: ``observer(path, ev, theta, s, u_feasible, history)``: the single env's observation on floats.
-FloatObserver = Callable[[Path, LawEvaluation, float, float, float, "Sequence[float] | None"], np.ndarray]
-
-
-def float_observer(config: EnvConfig, low: Sequence[float], high: Sequence[float]) -> FloatObserver:
-    """:func:`observe` on floats for one env, bound once at construction.
-
-    The ``"errors"`` variant (the default) clips the three errors written out, with the
-    bounds unpacked once: the floats of :func:`observe`'s loop, without its list, its
-    length checks and its namespace tests at every step.  The extended variants call
-    :func:`observe` with ``MATH``.
-    """
-    if config.observation in _EXTENDED:
-        return functools.partial(_float_observe, config, low, high)
-    (lo_x, lo_y, lo_t), (hi_x, hi_y, hi_t) = low, high
-    return functools.partial(_errors_observation, lo_x, lo_y, lo_t, hi_x, hi_y, hi_t)  # a partial pickles
-
-
-def _errors_observation(
-    lo_x: float,
-    lo_y: float,
-    lo_t: float,
-    hi_x: float,
-    hi_y: float,
-    hi_t: float,
-    path: Path,
-    ev: LawEvaluation,
-    theta: float,
-    s: float,
-    u_feasible: float,
-    history: Sequence[float] | None,
-) -> np.ndarray:
-    _, x, y, t, _ = ev  # (frame, x_e, y_e, theta_e, law): unpacked, cheaper than three named look-ups
-    x = lo_x if lo_x > x else x  # min(max(o, lo), hi), as observe's loop writes it
-    y = lo_y if lo_y > y else y
-    t = lo_t if lo_t > t else t
-    return np.array((hi_x if hi_x < x else x, hi_y if hi_y < y else y, hi_t if hi_t < t else t), _FLOAT32)
-
-
-def _float_observe(
-    config: EnvConfig,
-    low: Sequence[float],
-    high: Sequence[float],
-    path: Path,
-    ev: LawEvaluation,
-    theta: float,
-    s: float,
-    u_feasible: float,
-    history: Sequence[float] | None,
-) -> np.ndarray:
-    return observe(config, path, ev, theta, s, u_feasible, low, high, MATH, history)
