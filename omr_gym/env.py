@@ -158,6 +158,7 @@ class OMRPathFollowEnv(gym.Env):
         self._ev: LawEvaluation | None = None  # the law at the measured state: what the robot computes
         self._true_ev: LawEvaluation | None = None  # the same law with the true errors: what happens
         self._u_feasible = math.inf
+        self._obs: np.ndarray | None = None  # the observation at the measured state, until handed out
         self._stages = self._compiled_stages()  # the law, cost and motion compiled for the path (omr_gym.kernel)
 
     # ------------------------------------------------------------------ API
@@ -239,7 +240,7 @@ class OMRPathFollowEnv(gym.Env):
             noise = plant.noise(_FIRST, (self.np_random,))[:, 0].tolist()
             measured = State(*measure(state.x, state.y, state.theta, noise, plant.settings), state.s)
         self._measured = measured
-        ev, self._u_feasible = self._stages.law(measured)
+        ev, self._u_feasible, self._obs = self._stages.law(measured)
         self._ev = true_ev = ev
         if plant is not None:
             x_e, y_e, theta_e = tracking_errors(state.x, state.y, state.theta, ev.frame, MATH)
@@ -321,7 +322,15 @@ class OMRPathFollowEnv(gym.Env):
         self._stages = self._compiled_stages()
 
     def _observe(self) -> np.ndarray:
-        """The observation at the measured state (with the commands in flight if asked for)."""
+        """The observation at the measured state (with the commands in flight if asked for).
+
+        The law's stage computed it with the law (:class:`~omr_gym.kernel.Stages`); it is
+        handed out once, and made again if asked for again (a caller may edit what it got).
+        """
+        obs = self._obs
+        if obs is not None:
+            self._obs = None
+            return obs
         measured, ev, plant = self._measured, self._ev, self._plant
         assert measured is not None and ev is not None
         history = plant.in_flight[0].tolist() if self._history and plant is not None else None

@@ -439,8 +439,11 @@ def traced_path(path: Path, xp: Namespace, kept: bool = False) -> Any:
 class Stages(NamedTuple):
     """The single env's three stages on floats, each compiled where it traces (:func:`env_stages`).
 
-    ``law(state)`` is :func:`~omr_gym.dynamics.evaluate_law` on the env's path and config
-    and the largest feasible u_R there (:func:`~omr_gym.control_law.max_feasible_speed`);
+    ``law(state)`` is what the robot computes at its (measured) state: the law there
+    (:func:`~omr_gym.dynamics.evaluate_law` on the env's path and config), the largest
+    feasible u_R (:func:`~omr_gym.control_law.max_feasible_speed`) and the observation
+    (:func:`~omr_gym.observation.observe`; None where it holds the commands in flight, which
+    ``observe(ev, theta, s, u_feasible, history)`` then gives);
     ``cost(ev, u_R, q_limit)`` is :func:`~omr_gym.cost.stage_cost` (``q_limit``: None on the
     paper's robot, a perturbed robot's true limit otherwise); ``move(state, u_R, law, drive)``
     is :func:`~omr_gym.dynamics.advance` with the env's saturation strategy;
@@ -448,10 +451,10 @@ class Stages(NamedTuple):
     :func:`~omr_gym.info.nominal_step_info` with the robot's q_max and L_w (the paper's
     robot only); ``end(ev, s)`` is :func:`~omr_gym.closed_loop.episode_end` on the env's path;
     ``observe(ev, theta, s, u_feasible, history)`` is :func:`~omr_gym.observation.observe`
-    with the env's bounds (compiled where the observation has no commands in flight).
+    with the env's bounds.
     """
 
-    law: Callable[[State], tuple[LawEvaluation, float]]
+    law: Callable[[State], tuple[LawEvaluation, float, np.ndarray | None]]
     cost: Callable[[LawEvaluation, float, float | None], StageCost]
     move: Callable[[State, float, LawOutput, Drive], Advance]
     info: Callable[..., dict[str, Any]]
@@ -469,7 +472,7 @@ def env_stages(
     ``low`` and ``high`` are the observation space's bounds.
     A stage that does not trace is its own function, bound to the same arguments.
     """
-    law: Callable[..., Any] = functools.partial(_law, path, config)
+    law: Callable[..., Any] = functools.partial(_law, path, config, low, high)
     cost: Callable[..., Any] = functools.partial(_cost, config)
     move: Callable[..., Any] = functools.partial(_move, config, saturation)
     robot = config.robot
@@ -477,15 +480,6 @@ def env_stages(
     state = State(0.0, 0.0, 0.0, 0.0)
     ev = evaluate_law(state, path, config, MATH)
     observing: Callable[..., Any] = functools.partial(_observe, config, path, low, high)
-    if config.observation is not Observation.EXTENDED_HISTORY:
-        try:
-            observing = compile_stage(
-                lambda xp, e, th, s, f, h: observe(config, traced_path(path, xp), e, th, s, f, low, high, xp, h),
-                [ev, 0.0, 0.0, 0.0, None],
-                name="observe",
-            )
-        except Untraceable:
-            pass
     end: Callable[..., Any] = functools.partial(_end, config, path)
     try:
         end = compile_stage(lambda xp, e, s: episode_end(config, path, e, s, xp), [ev, 0.0], name="end")
@@ -494,7 +488,7 @@ def env_stages(
     for kept in (False, True):  # the t(s) look-up traced too where it can be, else kept a call
         try:
             law = compile_stage(
-                lambda xp, s, k=kept: _law(traced_path(path, xp, k), config, s, xp), [state], name="law"
+                lambda xp, s, k=kept: _law(traced_path(path, xp, k), config, low, high, s, xp), [state], name="law"
             )
             break
         except Untraceable:
@@ -565,10 +559,15 @@ def _end(config: EnvConfig, path: Path, ev: LawEvaluation, s: float) -> EpisodeE
     return episode_end(config, path, ev, s, MATH)
 
 
-def _law(path: Path, config: EnvConfig, state: State, xp: Namespace = MATH) -> tuple[LawEvaluation, float]:
-    """The law at ``state`` and the largest feasible u_R there (m/s)."""
+def _law(
+    path: Path, config: EnvConfig, low: list[float], high: list[float], state: State, xp: Namespace = MATH
+) -> tuple[LawEvaluation, float, np.ndarray | None]:
+    """The law at ``state``, the largest feasible u_R there (m/s) and the observation (None with commands in flight)."""
     ev = evaluate_law(state, path, config, xp)
-    return ev, max_feasible_speed(ev.law, config.robot.q_max, xp)
+    u_feasible = max_feasible_speed(ev.law, config.robot.q_max, xp)
+    if config.observation is Observation.EXTENDED_HISTORY:
+        return ev, u_feasible, None
+    return ev, u_feasible, observe(config, path, ev, state.theta, state.s, u_feasible, low, high, xp, None)
 
 
 def _cost(config: EnvConfig, ev: LawEvaluation, u_R: float, q_limit: float | None) -> StageCost:
