@@ -173,8 +173,6 @@ class OMRPathFollowEnv(gym.Env):
             self.path = draw_path(self._choices, self._theta_d, self.np_random)
         elif self._random_path:
             self.path = make_env_path("random", self._theta_d, self.np_random)
-        if self.path is not self._stages_path:  # a new path: its stages compiled again
-            self._stages = self._compiled_stages()
         state = State(*initial_state(self.path, self.np_random, options))
         self._standstill = 0
         if self._renderer is not None:
@@ -235,6 +233,8 @@ class OMRPathFollowEnv(gym.Env):
     def _sense(self, state: State) -> LawEvaluation:
         """Take the true state: measure the pose, evaluate the law there and the true errors (returned)."""
         plant = self._plant
+        if self.path is not self._stages_path:  # a new path (a reset's draw, or set by hand): compiled again
+            self._stages = self._compiled_stages()
         self._state = measured = state
         if plant is not None:
             noise = plant.noise(_FIRST, (self.np_random,))[:, 0].tolist()

@@ -43,7 +43,7 @@ from omr_gym.cost import StageCost, stage_cost
 from omr_gym.dynamics import Advance, Drive, LawEvaluation, SaturationFn, State, advance, evaluate_law, ideal_drive
 from omr_gym.info import EpisodeEnd, nominal_step_info
 from omr_gym.observation import observe
-from omr_gym.paths import Path
+from omr_gym.paths import FunctionOrientation, Path
 
 __all__ = ["Stages", "Untraceable", "compile_stage", "env_stages", "traced_path"]
 
@@ -428,11 +428,17 @@ class _TracedPath:
 def traced_path(path: Path, xp: Namespace, kept: bool = False) -> Any:
     """``path`` for tracing with ``xp`` (``kept``: its t(s) a call).
 
+    Only the paths and orientations of :mod:`omr_gym.paths` are traced: a trace runs the
+    code once and keeps what it computed, so a user's function that reads changing state
+    (a global, a counter) would be frozen; theirs keep their own calls.
+
     Raises:
-        Untraceable: the path has its own ``frame``.
+        Untraceable: a path class or orientation of the user's (or a ``FunctionOrientation``).
     """
-    if type(path).frame is not Path.frame:
-        raise Untraceable(f"{type(path).__name__} has its own frame()")
+    if type(path).__module__ != Path.__module__ or type(path).frame is not Path.frame:
+        raise Untraceable(f"{type(path).__name__} is not one of omr_gym.paths' own paths")
+    if isinstance(path.orientation, FunctionOrientation) or type(path.orientation).__module__ != Path.__module__:
+        raise Untraceable(f"{type(path.orientation).__name__} runs code of the user's")
     return _TracedPath(path, xp, kept)
 
 
