@@ -1,23 +1,24 @@
-"""What the formulas' function structure costs the nominal step: the same step written out flat.
+"""The nominal step written out by hand in one function, beside the env's compiled one.
 
     python benchmarks/flat_step.py [--steps 10000] [--repeats 7] [--check-steps 3000]
 
-The env's step calls each of the paper's formulas from its one definition (``omr_gym.paths``,
-``control_law``, ``dynamics``, ``cost``, ``robot``), written once for floats, NumPy arrays and
-CasADi symbols; some thirty Python calls a step.  This script writes the nominal step of
-the paper preset (figure eight, constant theta_d, clip saturation, Euler, the errors
-observation, u_R in m/s) out in one function, every float operation in the order the
-definitions make it, and first checks over ``--check-steps`` steps of random actions in
-[0, 0.45] m/s (the clip acting, resets by the time limit and at the end) that it returns
-what the env returns, bit for bit: observation, reward, flags and every info value.  Then it
-times Pendulum-v1, the env and the flat step through the same wrappers as ``gym.make``,
-interleaved, and prints medians and each one's ratio to Pendulum-v1 (the median of the
-per-repeat ratios).
+The env's step runs the paper's formulas from their one definition (``omr_gym.paths``,
+``control_law``, ``dynamics``, ``cost``, ``robot``), written once for floats, NumPy arrays
+and CasADi symbols, and compiled for its configuration (``omr_gym.kernel``).  This script
+writes the nominal step of the paper preset (figure eight, constant theta_d, clip
+saturation, Euler, the errors observation, u_R in m/s) out in one function, every float
+operation in the order the definitions make it, and a second step that writes out only
+the env's own code (the action check, the info, the observation) and calls the formulas'
+functions themselves, uncompiled.  It first checks over ``--check-steps`` steps of random
+actions in [0, 0.45] m/s (the clip acting, resets by the time limit and at the end) that
+both return what the env returns, bit for bit: observation, reward, flags and every info
+value.  Then it times Pendulum-v1, the env and the two steps through the same wrappers
+as ``gym.make``, interleaved, and prints medians and each one's ratio to Pendulum-v1 (the
+median of the per-repeat ratios).
 
 This is a measurement, not a second simulator: nothing imports it, and it refuses to time
-a step that differs from the env's.  It bounds what the env's own code (the info, the
-observation, the action check) can gain: the rest is the price of one definition per
-formula (docs/benchmarks.md).
+a step that differs from the env's.  It bounds what is left to gain for the single step
+(docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -159,7 +159,8 @@ class OMRPathFollowEnv(gym.Env):
         self._true_ev: LawEvaluation | None = None  # the same law with the true errors: what happens
         self._u_feasible = math.inf
         self._obs: np.ndarray | None = None  # the observation at the measured state, until handed out
-        self._stages = self._compiled_stages()  # the law, cost and motion compiled for the path (omr_gym.kernel)
+        self._path_stages: dict[int, tuple[Path, Stages]] = {}  # a path choice's, by the path's identity
+        self._stages = self._compiled_stages()  # the maths compiled for the path and config (omr_gym.kernel)
 
     # ------------------------------------------------------------------ API
     def reset(
@@ -308,13 +309,24 @@ class OMRPathFollowEnv(gym.Env):
         )  # fmt: skip
 
     def _compiled_stages(self) -> Stages:
-        self._stages_path = self.path
-        return env_stages(self.config, self.path, self._saturation, self._plant is None, self._obs_low, self._obs_high)
+        """The stages for the current path: compiled again for a new one, kept for a path of the choices."""
+        path = self._stages_path = self.path
+        kept = self._path_stages.get(id(path))
+        if kept is not None and kept[0] is path:
+            return kept[1]
+        previous = getattr(self, "_stages", None)  # the cost, motion and info do not depend on the path
+        stages = env_stages(
+            self.config, path, self._saturation, self._plant is None, self._obs_low, self._obs_high, previous
+        )
+        if self._choices is not None and any(path is choice for choice in self._choices):  # it comes again
+            self._path_stages[id(path)] = (path, stages)
+        return stages
 
     def __getstate__(self) -> dict[str, Any]:
         """The env without its compiled stages (code does not pickle); :meth:`__setstate__` compiles them again."""
         state = self.__dict__.copy()
         state["_stages"] = state["_stages_path"] = None
+        state["_path_stages"] = {}
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:

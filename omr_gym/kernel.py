@@ -5,8 +5,8 @@ NumPy arrays and CasADi symbols alike (:mod:`omr_gym.backend`).  On floats that 
 single env most of its step: evaluating the law at a state is some fifteen Python calls
 (the frame, its t(s), the curve, the orientation, the errors, Eq. 9, Eq. 4), each with its
 arguments, named results and namespace look-ups, for about a hundred float operations
-(``benchmarks/flat_step.py`` measures the difference: the same step written out in one
-function runs 2.5 times as fast).
+(before this module, the env's step ran at 0.6x Pendulum-v1's and the same step written
+out by hand in one function at 1.6x: ``benchmarks/flat_step.py``, docs/benchmarks.md).
 
 :func:`compile_stage` runs one of those functions once on *symbolic floats*: a recording
 namespace and recording numbers that write down every operation the function makes, in
@@ -15,13 +15,17 @@ sizes) folded in as the constants they are.  What it wrote down becomes one Pyth
 of the stage's inputs: the same IEEE operations on the same values, so the same floats,
 bit for bit (``tests/test_kernel.py`` compares every stage with the function it came from,
 and ``tests/step_trace.py`` the whole env).  A test on a value (the wheel limit, the
-constraint cost) is traced on both of its sides and stays a branch; the t(s) look-up and the
-saturation strategy stay calls (they index a table and call NumPy).  Code that does not
-trace (a user's orientation that calls NumPy, a path with its own ``frame``) raises
-:class:`Untraceable` and the env keeps the stage's own function: nothing else changes.
+constraint cost) is traced on both of its sides and stays a branch; the saturation
+strategy stays a call (it runs NumPy), and so does a path's t(s) where it does not trace.
+Code that needs a value to run raises :class:`Untraceable`, and only the project's own
+paths and orientations are traced (a user's function may read state that a trace would
+freeze): such a stage is its own function, bound to the same arguments, and nothing else
+changes.
 
-The compiled functions are the env's to rebuild (``OMRPathFollowEnv`` drops them when
-pickled and compiles them again after), kept per configuration and path object.
+Each env compiles its stages at construction and again when its path changes (a reset on
+``"random"`` or a path choice draws a new one); ``OMRPathFollowEnv`` drops them when
+pickled or copied and compiles them again after (code does not pickle).  Compiling one
+env's stages takes about 10 ms.
 """
 
 from __future__ import annotations
@@ -342,6 +346,7 @@ MAX_TESTS = 8
 
 _NAME = re.compile(r"\b(?:a\d+|v\d+(?:_[01]+)?)\b")
 _DEFINITION = re.compile(r"^(\s*)(v\d+(?:_[01]+)?) = (.*)$")
+_SPLIT = re.compile(r"\b(a\d+|v\d+(?:_[01]+)?)\b")
 
 
 def _inlined(lines: list[str]) -> list[str]:
@@ -349,34 +354,37 @@ def _inlined(lines: list[str]) -> list[str]:
 
     Every recorded operation is pure (float arithmetic, the namespace's functions, the kept
     calls), so computing one inside the expression that uses it computes the same value.
-    A name defined in both sides of a branch is left as it is.
+    A name defined in both sides of a branch is left as it is.  Each line is split once
+    into its text and its names; a use is replaced by the defining expression's own parts,
+    so the names inside it stay where they were found.
     """
-    lines = list(lines)
+    heads: list[str | None] = []
+    bodies: list[list[Any]] = []
     definitions: dict[str, list[int]] = {}
+    uses: dict[str, int] = {}
+    where: dict[str, tuple[list[Any], int]] = {}  # a name's (last) use: the parts that hold it
     for i, line in enumerate(lines):
         match = _DEFINITION.match(line)
+        head, body = (f"{match[1]}{match[2]} = ", match[3]) if match else ("", line)
         if match:
             definitions.setdefault(match[2], []).append(i)
-    uses: dict[str, int] = {}
-    for line in lines:
-        match = _DEFINITION.match(line)
-        for token in _NAME.findall(match[3] if match else line):
-            uses[token] = uses.get(token, 0) + 1
-    once = [(at[0], name) for name, at in definitions.items() if len(at) == 1 and uses.get(name) == 1]
-    for at, name in sorted(once, reverse=True):  # the last first: its use already holds the later ones
-        expression = _DEFINITION.match(lines[at])[3]  # type: ignore[index]
-        token = re.compile(rf"\b{name}\b")
-        for j in range(at + 1, len(lines)):
-            if token.search(lines[j]):
-                lines[j] = token.sub(_literally(f"({expression})"), lines[j], count=1)
-                lines[at] = ""
-                break
-    return [line for line in lines if line]
+        parts: list[Any] = _SPLIT.split(body)  # text, name, text, name, ..., text
+        for k in range(1, len(parts), 2):
+            uses[parts[k]] = uses.get(parts[k], 0) + 1
+            where[parts[k]] = (parts, k)
+        heads.append(head)
+        bodies.append(parts)
+    once = [at[0] for name, at in definitions.items() if len(at) == 1 and uses.get(name) == 1]
+    for at in sorted(once, reverse=True):  # the last first: its use already holds the later ones
+        name = _DEFINITION.match(lines[at])[2]  # type: ignore[index]
+        holder, k = where[name]
+        holder[k] = ["(", bodies[at], ")"]
+        heads[at] = None
+    return [head + _joined(body) for head, body in zip(heads, bodies, strict=True) if head is not None]
 
 
-def _literally(text: str) -> Callable[[re.Match[str]], str]:
-    """A replacement for ``re.sub`` that inserts ``text`` as it is (no escapes read)."""
-    return lambda _: text
+def _joined(parts: list[Any]) -> str:
+    return "".join(_joined(p) if isinstance(p, list) else p for p in parts)
 
 
 def _size(like: Any) -> int:
@@ -469,14 +477,21 @@ class Stages(NamedTuple):
 
 
 def env_stages(
-    config: EnvConfig, path: Path, saturation: SaturationFn | None, nominal: bool, low: list[float], high: list[float]
+    config: EnvConfig,
+    path: Path,
+    saturation: SaturationFn | None,
+    nominal: bool,
+    low: list[float],
+    high: list[float],
+    previous: Stages | None = None,
 ) -> Stages:
     """The stages of a single env with ``config`` on ``path``: compiled, or the functions themselves.
 
     The law is compiled for every robot (it runs at the measured pose); the cost and the
     motion only for the paper's robot (``nominal``), whose limit and wheels are constants.
-    ``low`` and ``high`` are the observation space's bounds.
-    A stage that does not trace is its own function, bound to the same arguments.
+    ``low`` and ``high`` are the observation space's bounds.  ``previous``: the same env's
+    stages on another path, whose cost, motion and info (which do not depend on the path)
+    are kept.  A stage that does not trace is its own function, bound to the same arguments.
     """
     law: Callable[..., Any] = functools.partial(_law, path, config, low, high)
     cost: Callable[..., Any] = functools.partial(_cost, config)
@@ -499,6 +514,8 @@ def env_stages(
             break
         except Untraceable:
             pass
+    if previous is not None:
+        return Stages(law, previous.cost, previous.move, previous.info, end, observing)
     if nominal:
         drive = ideal_drive(config.robot)
         try:
