@@ -7,13 +7,11 @@ The env's step runs the paper's formulas from their one definition (``omr_gym.pa
 and CasADi symbols, and compiled for its configuration (``omr_gym.kernel``).  This script
 writes the nominal step of the paper preset (figure eight, constant theta_d, clip
 saturation, Euler, the errors observation, u_R in m/s) out in one function, every float
-operation in the order the definitions make it, and a second step that writes out only
-the env's own code (the action check, the info, the observation) and calls the formulas'
-functions themselves, uncompiled.  It first checks over ``--check-steps`` steps of random
-actions in [0, 0.45] m/s (the clip acting, resets by the time limit and at the end) that
-both return what the env returns, bit for bit: observation, reward, flags and every info
-value.  Then it times Pendulum-v1, the env and the two steps through the same wrappers
-as ``gym.make``, interleaved, and prints medians and each one's ratio to Pendulum-v1 (the
+operation in the order the definitions make it.  It first checks over ``--check-steps``
+steps of random actions in [0, 0.45] m/s (the clip acting, resets by the time limit and at
+the end) that it returns what the env returns, bit for bit: observation, reward, flags and
+every info value.  Then it times Pendulum-v1, the env and the flat step through the same
+wrappers as ``gym.make``, interleaved, and prints medians and each one's ratio to Pendulum-v1 (the
 median of the per-repeat ratios).
 
 This is a measurement, not a second simulator: nothing imports it, and it refuses to time
@@ -35,13 +33,9 @@ import numpy as np
 
 import omr_gym  # noqa: F401  (registers the env)
 from harness.cli import Parser, positive_int
-from omr_gym.backend import MATH, new_named
-from omr_gym.closed_loop import STANDSTILL_FRACTION, STANDSTILL_STEPS, episode_end, warn_standstill
-from omr_gym.control_law import max_feasible_speed
-from omr_gym.cost import SATURATION_TOLERANCE, stage_cost
-from omr_gym.dynamics import State, advance, evaluate_law
+from omr_gym.closed_loop import STANDSTILL_FRACTION, STANDSTILL_STEPS, warn_standstill
+from omr_gym.cost import SATURATION_TOLERANCE
 from omr_gym.env import OMRPathFollowEnv
-from omr_gym.info import speeds
 from omr_gym.paths import ConstantOrientation, FigureEight
 
 _F64, _F32 = np.dtype(float), np.dtype(np.float32)
@@ -192,83 +186,6 @@ class FlatStep(OMRPathFollowEnv):
         return obs, -(tracking + speed_cost + 0.0), off_path, False, info
 
 
-class FlatAssembly(FlatStep):
-    """The env's own code written out (the action check, the info, the observation), the formulas called.
-
-    The other half of the comparison: what writing out only the env's code, not the
-    formulas, gains.  Its state is the env's (``_state``, ``_ev``), kept as the env keeps it.
-    """
-
-    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
-        return OMRPathFollowEnv.reset(self, **kwargs)
-
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        *_, bounds = self._k
-        _, u_max, still_speed, lo_x, lo_y, lo_t, hi_x, hi_y, hi_t = bounds
-        if not (isinstance(action, np.ndarray) and action.shape == (1,) and action.dtype.kind == "f"):
-            raise ValueError("the flat step takes a float array of shape (1,)")
-        value = float(action.item())
-        if not math.isfinite(value):
-            raise ValueError(f"action must be finite, got {value!r}")
-        value = 0.0 if 0.0 > value else value
-        u_R = u_max if u_max < value else value
-        self._standstill = self._standstill + 1 if u_R <= still_speed else 0
-        if self._standstill == STANDSTILL_STEPS:
-            warn_standstill()
-        cfg, ev, path = self.config, self._ev, self.path
-        cost = stage_cost(cfg, ev, u_R, MATH)  # type: ignore[arg-type]
-        moved = advance(self._state, u_R, ev.law, cfg, self._saturation, self._drive, MATH)  # type: ignore[arg-type, union-attr]
-        x, y, theta, s, (c1, c2, c3), (a1, a2, a3), _, _, (bu, bv, bw) = moved
-        state = new_named(State, (float(x), float(y), float(theta), float(s)))
-        self._state = self._measured = state
-        self._ev = self._true_ev = now = evaluate_law(state, path, cfg, MATH)
-        self._u_feasible = u_feasible = max_feasible_speed(now.law, self._q_max, MATH)
-        off_path, path_end = episode_end(cfg, path, now, state.s, MATH)
-        nx, ny, nth, ns = state
-        _, nx_e, ny_e, nth_e, _ = now
-        tracking, speed_cost, wheel, saturated, constraint = cost
-        arr = np.array((nx, ny, nth, nx_e, ny_e, nth_e, c1, c2, c3, a1, a2, a3, bu, bv, bw, 1.0, 1.0, 1.0), _F64)
-        pose, errors, commanded, applied, body, traction = arr[:3], arr[3:6], arr[6:9], arr[9:12], arr[12:15], arr[15:]
-        speed, virtual = speeds(bu, bv, ev.law.k_s, u_R, MATH)  # type: ignore[union-attr]
-        truth = {
-            "pose": pose,
-            "tracking_errors": errors,
-            "q_max": self._q_max,
-            "wheel_distance": self._wheel_distance,
-            "traction": traction,
-            "wheel_speeds_applied": applied,
-            "wheel_speeds_motor": applied,
-            "wheel_speeds_effective": applied,
-            "body_velocity": body,
-            "saturated": saturated,
-        }
-        info = {
-            "s": ns,
-            "pose": pose,
-            "tracking_errors": errors,
-            "max_feasible_speed": u_feasible,
-            "truth": truth,
-            "wheel_speeds_commanded": commanded,
-            "wheel_speeds_applied": applied,
-            "body_velocity": body,
-            "saturated": saturated,
-            "speed": speed,
-            "virtual_vehicle_speed": virtual,
-            "action": u_R,
-            "cost_tracking": tracking,
-            "cost_speed": speed_cost,
-            "cost_wheel": wheel,
-            "cost": constraint,
-            "off_path": off_path,
-            "path_end": path_end,
-        }
-        ox = lo_x if lo_x > nx_e else nx_e
-        oy = lo_y if lo_y > ny_e else ny_e
-        ot = lo_t if lo_t > nth_e else nth_e
-        obs = np.array((hi_x if hi_x < ox else ox, hi_y if hi_y < oy else oy, hi_t if hi_t < ot else ot), _F32)
-        return obs, -cost.total, bool(off_path or path_end), False, info
-
-
 def wrapped(env: gym.Env) -> gym.Env:
     """The wrappers ``gym.make`` puts around the env (time limit, order check, passive checker)."""
     return gym.wrappers.TimeLimit(gym.wrappers.OrderEnforcing(gym.wrappers.PassiveEnvChecker(env)), 1200)
@@ -286,17 +203,16 @@ def same(a: Any, b: Any) -> bool:
 def check(steps: int) -> None:
     """Refuse to time a flat step that returns anything the env's does not."""
     actions = np.random.default_rng(0).uniform(0.0, 0.45, size=(steps, 1)).astype(np.float32)
-    for kind in (FlatStep, FlatAssembly):
-        env, flat = gym.make("OMRPathFollow-v0"), wrapped(kind())
-        env.reset(seed=0)
-        flat.reset(seed=0)
-        for n, a in enumerate(actions):
-            expected, got = env.step(a), flat.step(a)
-            if not all(same(e, g) for e, g in zip(expected, got, strict=True)):
-                raise SystemExit(f"flat_step.py: {kind.__name__} differs from the env's step at step {n}: not timed")
-            if expected[2] or expected[3]:
-                env.reset(seed=n)
-                flat.reset(seed=n)
+    env, flat = gym.make("OMRPathFollow-v0"), wrapped(FlatStep())
+    env.reset(seed=0)
+    flat.reset(seed=0)
+    for n, a in enumerate(actions):
+        expected, got = env.step(a), flat.step(a)
+        if not all(same(e, g) for e, g in zip(expected, got, strict=True)):
+            raise SystemExit(f"flat_step.py: the flat step differs from the env's step at step {n}: not timed")
+        if expected[2] or expected[3]:
+            env.reset(seed=n)
+            flat.reset(seed=n)
 
 
 def steps_per_second(env: gym.Env, action: np.ndarray, steps: int) -> float:
@@ -320,7 +236,6 @@ def main() -> None:
     cases = {
         "Pendulum-v1": (gym.make("Pendulum-v1"), np.array([0.5], np.float32)),
         "OMRPathFollow-v0 (paper preset)": (gym.make("OMRPathFollow-v0"), action),
-        "the env's own code written out": (wrapped(FlatAssembly()), action),
         "the same step written out flat": (wrapped(FlatStep()), action),
     }
     rates: dict[str, list[float]] = {name: [] for name in cases}

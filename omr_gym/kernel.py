@@ -497,7 +497,9 @@ def env_stages(
     cost: Callable[..., Any] = functools.partial(_cost, config)
     move: Callable[..., Any] = functools.partial(_move, config, saturation)
     robot = config.robot
-    info: Callable[..., Any] = functools.partial(_info, robot.q_max, robot.wheel_distance)
+    info: Callable[..., Any] = functools.partial(
+        nominal_step_info, q_max=robot.q_max, wheel_distance=robot.wheel_distance
+    )
     state = State(0.0, 0.0, 0.0, 0.0)
     ev = evaluate_law(state, path, config, MATH)
     observing: Callable[..., Any] = functools.partial(_observe, config, path, low, high)
@@ -536,32 +538,13 @@ def env_stages(
         except Untraceable:
             cost = functools.partial(_cost, config)
             move = functools.partial(_move, config, saturation)
-            info = functools.partial(_info, robot.q_max, robot.wheel_distance)
+            info = functools.partial(nominal_step_info, q_max=robot.q_max, wheel_distance=robot.wheel_distance)
     return Stages(law, cost, move, info, end, observing)
 
 
 def _kept(saturation: SaturationFn | None, xp: Namespace) -> SaturationFn | None:
     """The strategy as the traced motion calls it: a call in the compiled code (it runs NumPy)."""
     return None if saturation is None else xp.kept(saturation)
-
-
-def _info(
-    q_max: float,
-    wheel_distance: float,
-    state: State,
-    ev: LawEvaluation,
-    u_feasible: float,
-    step: Advance,
-    cost: StageCost,
-    u_R: float,
-    k_s: float,
-    action: float,
-    off_path: bool,
-    path_end: bool,
-) -> dict[str, Any]:
-    return nominal_step_info(
-        state, ev, u_feasible, step, cost, u_R, k_s, action, off_path, path_end, q_max, wheel_distance, MATH
-    )
 
 
 def _observe(
