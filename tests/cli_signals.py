@@ -196,6 +196,10 @@ class CliRun:
         """The Python processes the run started that are alive (its pool's workers)."""
         return [pid for pid, (comm, start) in self._scan().items() if comm.startswith("python") and _alive(pid, start)]
 
+    def alive(self) -> list[tuple[int, str]]:
+        """Every process the run started that is still running, (pid, comm): workers by any name (``ray::IDLE``)."""
+        return [(pid, comm) for pid, (comm, start) in self._scan().items() if _alive(pid, start)]
+
     def printed(self, prefix: str) -> bool:
         """Whether a line of its stdout starts with ``prefix``."""
         return any(line.startswith(prefix) for line in self.lines)
@@ -220,7 +224,7 @@ class CliRun:
             self._done.set()
             self._watch.join()
             time.sleep(0.2)  # a process signalled at the parent's exit needs a moment to go
-            alive = [(pid, comm) for pid, (comm, start) in self._scan().items() if _alive(pid, start)]
+            alive = self.alive()
             tmp_left = sorted(p.name for p in self.tmp.iterdir())
         finally:
             self.kill()  # whatever is left, after it has been counted

@@ -160,7 +160,8 @@ def await_orphans(run, leftover=frozenset(), files=True):
     """
     deadline = time.monotonic() + ORPHAN_SECONDS
     while time.monotonic() < deadline:
-        if not run.workers() and (not files or {p.name for p in run.tmp.iterdir()} <= set(leftover)):
+        # every process it started, not only the Python ones: a Ray worker renames itself ray::IDLE
+        if not run.alive() and (not files or {p.name for p in run.tmp.iterdir()} <= set(leftover)):
             return
         time.sleep(0.2)
 
