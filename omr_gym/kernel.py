@@ -226,17 +226,14 @@ def _namespace(tape: _Tape) -> Namespace:
     )
 
 
-def _symbols(tape: _Tape, like: Any, names: list[str]) -> tuple[Any, str]:
-    """Symbolic inputs shaped like ``like`` (a float or nested tuples), and the target that unpacks them."""
+def _symbols(tape: _Tape, like: Any, names: list[str]) -> Any:
+    """Symbolic inputs shaped like ``like`` (a float or nested tuples), named ``a0``, ``a1``, ... in order."""
     if isinstance(like, tuple):
-        parts = [_symbols(tape, item, names) for item in like]
-        values = tuple(p[0] for p in parts)
-        if hasattr(like, "_fields"):
-            values = new_named(type(like), values)
-        return values, "(" + ", ".join(p[1] for p in parts) + ",)"
+        values = tuple(_symbols(tape, item, names) for item in like)
+        return new_named(type(like), values) if hasattr(like, "_fields") else values
     name = f"a{len(names)}"
     names.append(name)
-    return _Sym(tape, name), name
+    return _Sym(tape, name)
 
 
 def _written(tape: _Tape, value: Any) -> str:
@@ -268,25 +265,17 @@ def compile_stage(function: Callable[..., Any], like: Sequence[Any], *, name: st
     """
     constants: dict[str, Any] = {}
 
-    def inputs(tape: _Tape) -> tuple[list[Any], list[str]]:
-        """The symbolic inputs, and the lines that unpack the arguments into them (floats: the argument itself)."""
+    def inputs(tape: _Tape) -> list[Any]:
+        """The symbolic inputs: a tuple's floats by name (:func:`_unpacking`), a float the argument itself."""
         names: list[str] = []
-        values: list[Any] = []
-        lines: list[str] = []
-        for k, item in enumerate(like):
-            if item is None:
-                values.append(None)
-            elif isinstance(item, tuple):
-                value, target = _symbols(tape, item, names)
-                values.append(value)
-                lines.append(f"    {target} = i{k}")
-            else:
-                values.append(_Sym(tape, f"i{k}"))
-        return values, lines
+        return [
+            None if item is None else _symbols(tape, item, names) if isinstance(item, tuple) else _Sym(tape, f"i{k}")
+            for k, item in enumerate(like)
+        ]
 
     def run(decisions: list[bool]) -> tuple[_Tape, Any, _Branch | None]:
         tape = _Tape(decisions, constants)
-        symbols, _ = inputs(tape)
+        symbols = inputs(tape)
         try:
             return tape, function(_namespace(tape), *symbols), None
         except _Branch as branch:

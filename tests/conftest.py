@@ -206,3 +206,20 @@ def lockstep(
                 if key in source and source["_" + key][i]:
                     counts[key] += bool(source[key][i])
     return counts
+
+
+def perturb_stage_cost(monkeypatch: pytest.MonkeyPatch, field: str, factor: float) -> None:
+    """Make every stage cost's ``field`` ``factor`` times what it is, in the envs built afterwards.
+
+    The single env compiles its stages from ``omr_gym.kernel.stage_cost``, so the change is
+    compiled in; a test that compares results with a recording must then find a difference.
+    """
+    import omr_gym.kernel
+
+    original = omr_gym.kernel.stage_cost
+
+    def off(*args: Any) -> Any:
+        cost = original(*args)
+        return cost._replace(**{field: getattr(cost, field) * factor})
+
+    monkeypatch.setattr(omr_gym.kernel, "stage_cost", off)

@@ -11,6 +11,7 @@ import runpy
 from pathlib import Path
 
 import pytest
+from conftest import perturb_stage_cost
 
 FLAT = Path(__file__).resolve().parents[1] / "benchmarks" / "flat_step.py"
 
@@ -25,14 +26,6 @@ def test_the_flat_step_returns_what_the_env_returns(flat):
 
 
 def test_a_step_that_differs_is_not_timed(flat, monkeypatch):
-    import omr_gym.kernel
-
-    original = omr_gym.kernel.stage_cost
-
-    def off(*args):
-        cost = original(*args)
-        return cost._replace(tracking=cost.tracking * (1 + 1e-12))
-
-    monkeypatch.setattr(omr_gym.kernel, "stage_cost", off)  # the env compiles its stages from it
+    perturb_stage_cost(monkeypatch, "tracking", (1 + 1e-12))
     with pytest.raises(SystemExit, match=r"differs from the env.s step at step 0"):
         flat["check"](50)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import perturb_stage_cost
 from step_trace import CASES, FIXTURE, compare
 
 
@@ -28,14 +29,6 @@ def test_the_envs_reproduce_the_recording(name, fixture):
 
 def test_a_changed_result_is_found(fixture, monkeypatch):
     """The comparison can fail: a cost off by one part in 1e8 is a mismatch."""
-    import omr_gym.kernel
-
-    original = omr_gym.kernel.stage_cost
-
-    def off(*args):
-        cost = original(*args)
-        return cost._replace(speed=cost.speed * (1 + 1e-8))
-
-    monkeypatch.setattr(omr_gym.kernel, "stage_cost", off)  # the env compiles its stages from it
+    perturb_stage_cost(monkeypatch, "speed", (1 + 1e-8))
     message = compare("clip", fixture, exact=False)
     assert message is not None and "differs" in message
