@@ -73,6 +73,8 @@ NUMPY = Namespace(
     logical_not=np.logical_not,
     stack=lambda values: _stack_columns(values),
     hypot=np.hypot,
+    take=lambda table, index: table.take(index, axis=-1),  # a table look-up: entries along its last axis
+    columns=lambda array: columns(array),  # the columns of an (N, k) array (dynamics' saturated speeds)
 )
 
 _FLOAT64 = np.dtype(float)

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from omr_gym.backend import NUMPY, Namespace, Triple, Value, columns, new_named
+from omr_gym.backend import NUMPY, Namespace, Triple, Value, new_named
 from omr_gym.choices import Choice
 from omr_gym.control_law import LawOutput, control_law, tracking_errors
 from omr_gym.paths import Path, PathFrame
@@ -287,7 +287,7 @@ def _at_limit(
         r = np.asarray(ratio, dtype=float)[..., None]
         within = np.asarray(_within(law, u_R, ratio, q_max))  # only here: the full limit needs no test
         out = np.where(within[..., None], stacked, saturation(stacked / r) * r)
-    return columns(out)
+    return xp.columns(out)
 
 
 def motor_response(start: Triple, target: Triple, a: Value, b: Value) -> tuple[Triple, Triple]:

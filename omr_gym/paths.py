@@ -373,10 +373,10 @@ class _FourierMap:
             return self.series(s, xp)
         else:
             h, last = self._array_steps  # 0-d arrays: a ufunc converts a Python number operand at every call
-            u = np.asarray(s, dtype=float) / h
+            u = s / h  # float64 for any real s (h is a float64 array)
             i = np.minimum(u.astype(np.int64), last)
             tau = u - i
-            v0, m0, v1, m1 = self.intervals.take(i, axis=1)  # one gather, any shape of s
+            v0, m0, v1, m1 = xp.take(self.intervals, i)  # one gather, any shape of s
         tau2 = tau * tau
         tau3 = tau2 * tau
         cubic, square = 2.0 * tau3, 3.0 * tau2  # each shared by two of the basis functions (the same floats)
