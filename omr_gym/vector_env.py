@@ -52,7 +52,7 @@ The law is evaluated once per distinct ``Path`` object, on all the sub-envs that
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -61,12 +61,14 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from omr_gym.backend import NUMPY
+from omr_gym.batched_kernel import batched_law, batched_step
 from omr_gym.closed_loop import draw_path, episode_end, make_env_path, path_choices, standstill_steps
 from omr_gym.config import ActionScale, EnvConfig, Observation, make_config
 from omr_gym.control_law import LawOutput, max_feasible_speed, tracking_errors
-from omr_gym.cost import over_limit, stage_cost
+from omr_gym.cost import StageCost, over_limit, stage_cost
 from omr_gym.dynamics import Drive, LawEvaluation, State, advance, drive_wheels, evaluate_law, ideal_drive
 from omr_gym.info import STATE_KEYS, STEP_KEYS, TRUTH_KEY, state_info, step_info, truth_info
+from omr_gym.kernel import Untraceable
 from omr_gym.observation import action_space, observation_space, observe, speed_from_action
 from omr_gym.paths import Path, PathFrame
 from omr_gym.perturbation import PlantState, measure
@@ -166,6 +168,55 @@ class OMRPathFollowVectorEnv(VectorEnv):
         self._q_max = np.array(cfg.robot.q_max)  # for q_max / peak, likewise
         self._ideal_drive = ideal_drive(cfg.robot)  # the paper's robot's wheels: the same every step
         self._nominal_truth = _constant_truth(cfg.robot.q_max, cfg.robot.wheel_distance, n)
+        # The maths compiled for arrays of N (omr_gym.batched_kernel), on the paper's robot: the
+        # step once, the law per path where one path serves every sub-env (not on "random",
+        # whose every reset draws a new path).
+        self._compiles_laws = self._plant is None and not any(
+            r and c is None for r, c in zip(self._random, self._choices, strict=True)
+        )
+        self._batched_laws: dict[int, tuple[Path, Callable[[State], Any] | None]] = {}
+        self._batched_step = self._compiled_step()
+
+    def _compiled_step(self) -> Callable[..., Any] | None:
+        """The paper's robots' step for N sub-envs, compiled; None for a perturbed robot or if it does not trace."""
+        if self._plant is not None:
+            return None
+        zeros = np.zeros(self.num_envs)
+        try:
+            return batched_step(
+                self.config,
+                self._saturation,
+                State(zeros, zeros, zeros, zeros),
+                zeros,
+                _empty_evaluation(self.num_envs),
+            )
+        except Untraceable:
+            return None
+
+    def _compiled_law(self, path: Path) -> Callable[[State], Any] | None:
+        """The law on ``path`` compiled for N sub-envs (once per path); None where it is not compiled."""
+        if not self._compiles_laws:
+            return None
+        known = self._batched_laws.get(id(path))
+        if known is None or known[0] is not path:
+            try:
+                law = batched_law(
+                    self.config, path, self._low, self._high, State(self._x, self._y, self._theta, self._s)
+                )
+            except Untraceable:
+                law = None
+            known = self._batched_laws[id(path)] = (path, law)
+        return known[1]
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The env without its compiled code (code does not pickle); :meth:`__setstate__` compiles it again."""
+        state = dict(self.__dict__)
+        state["_batched_step"], state["_batched_laws"] = None, {}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._batched_step = self._compiled_step()
 
     def _build_paths(self, specs: list[Any]) -> list[Path]:
         """One Path per sub-env; equal specs share one Path object (the law is evaluated once per object)."""
@@ -212,6 +263,14 @@ class OMRPathFollowVectorEnv(VectorEnv):
     def _evaluate(self, groups: Groups) -> None:
         """The law at the measured state, the true errors, the feasible speed, the observation and the episode end."""
         cfg, plant = self.config, self._plant
+        if len(groups) == 1 and isinstance(groups[0][1], slice):  # one path serves every sub-env
+            law = self._compiled_law(groups[0][0])
+            if law is not None:
+                ev, self._u_feasible, self._obs, self._off_path, self._path_end = law(
+                    State(self._x, self._y, self._theta, self._s)
+                )
+                self._store(slice(None), ev)
+                return
         for path, idx in groups:
             whole = isinstance(idx, slice)  # every sub-env: the arrays themselves, and new ones kept whole
             if not whole:
@@ -410,22 +469,12 @@ class OMRPathFollowVectorEnv(VectorEnv):
                 f"sub-envs {ended} ended and autoreset_mode is 'disabled': reset them with "
                 "reset(options={'reset_mask': mask}) before the next step"
             )
-        cfg, plant, ev = self.config, self._plant, self._ev
+        plant, ev = self._plant, self._ev
         u_R = self._check_actions(actions)
         u_act = u_R if plant is None else plant.send(u_R)  # the actuation delay
-        e = self._true_errors
-        true_ev = ev if plant is None else ev._replace(x_e=e[0], y_e=e[1], theta_e=e[2])
-        q_true = None if plant is None else plant.limit_ratio * cfg.robot.q_max
-        cost = stage_cost(cfg, true_ev, u_act, NUMPY, q_true)  # on what really happens
         state = State(self._x, self._y, self._theta, self._s)
-        moved = advance(state, u_act, ev.law, cfg, self._saturation, self._drive(), NUMPY)
-        believed = moved
-        if plant is not None:  # the controller's nominal model of the step
-            _, applied, _, _, body = drive_wheels(ev.law, u_act, cfg.robot, self._saturation, None, NUMPY)
-            believed = moved._replace(applied=applied, body=body)
-            if plant.lag is not None:
-                self._motor = np.stack(np.broadcast_arrays(*moved.motor))
-        step_keys = step_info(u_act, ev, believed, cost)  # before the law is re-evaluated in place
+        # The cost, the motion and the step's info keys: compiled on the paper's robots (the same stages)
+        cost, moved, step_keys, rewards = (self._batched_step or self._transition)(state, u_act, ev)
         step_keys["action"] = u_R
         self._truth_step = self._truth_of_step(ev, u_act, moved, step_keys, cost.saturated)
         self._x, self._y, self._theta, self._s = moved.x, moved.y, moved.theta, moved.s
@@ -434,7 +483,29 @@ class OMRPathFollowVectorEnv(VectorEnv):
             skip = self._autoreset if self.autoreset_mode is AutoresetMode.NEXT_STEP else ~self._all
             self._sense(np.flatnonzero(~skip))
         self._evaluate(self._groups)
-        return self._finish_step(-cost.total, step_keys)
+        return self._finish_step(rewards, step_keys)
+
+    def _transition(
+        self, state: State, u_act: np.ndarray, ev: LawEvaluation
+    ) -> tuple[StageCost, Any, dict[str, Any], np.ndarray]:
+        """A step's stages from ``state`` with the speeds acting ``u_act``: cost, motion, info keys and rewards.
+
+        What ``_batched_step`` computes compiled on the paper's robots; on a perturbed one the
+        cost is on what really happens and the info on what its controller's nominal model believes.
+        """
+        cfg, plant = self.config, self._plant
+        e = self._true_errors
+        true_ev = ev if plant is None else ev._replace(x_e=e[0], y_e=e[1], theta_e=e[2])
+        q_true = None if plant is None else plant.limit_ratio * cfg.robot.q_max
+        cost = stage_cost(cfg, true_ev, u_act, NUMPY, q_true)  # on what really happens
+        moved = advance(state, u_act, ev.law, cfg, self._saturation, self._drive(), NUMPY)
+        believed = moved
+        if plant is not None:  # the controller's nominal model of the step
+            _, applied, _, _, body = drive_wheels(ev.law, u_act, cfg.robot, self._saturation, None, NUMPY)
+            believed = moved._replace(applied=applied, body=body)
+            if plant.lag is not None:
+                self._motor = np.stack(np.broadcast_arrays(*moved.motor))
+        return cost, moved, step_info(u_act, ev, believed, cost), -cost.total  # before the law is re-evaluated
 
     def _drive(self) -> Drive:
         """The robots' wheels for this step: the paper's, or each episode's perturbed ones."""
