@@ -387,6 +387,9 @@ def compile_batched(function: Callable[..., Any], like: Sequence[Any], *, name: 
 _NAME = re.compile(r"\ba\d+\b")
 _VALUE = re.compile(r"\bv\d+\b")
 
+#: The ufuncs whose ``out`` NumPy wants by name (a third positional argument is deprecated for them).
+_OUT_BY_NAME = frozenset({np.maximum, np.minimum, np.fmax, np.fmin})
+
 
 def _buffered(tape: _Tape, returned: str) -> list[str]:
     """The recorded lines and ``returned``, each array the stage only uses inside made in a buffer of its own.
@@ -417,7 +420,8 @@ def _buffered(tape: _Tape, returned: str) -> list[str]:
             held[name] = (kind, buffer)
         if made is not None and buffer is not None:
             ufunc, operands = made
-            line = f"{name} = {ufunc}({', '.join(operands)}, out={buffer})"
+            out = buffer if tape.constants[ufunc] not in _OUT_BY_NAME else f"out={buffer}"  # by position: quicker
+            line = f"{name} = {ufunc}({', '.join(operands)}, {out})"
         if columns is not None:  # the stack's own loop, written out: a new array, or a buffer
             shape = array.value.shape
             target = buffer or f"{tape.constant(np.empty)}({tape.operand(shape)}, {tape.constant(_FLOAT64)})"
