@@ -4,7 +4,8 @@ The batched env calls the same functions as the single env on (N,) arrays.  At N
 step costs little in arithmetic and much in the calls around it: the Python of some forty
 functions (the frame, its t(s), the curve, the errors, Eq. 9, Eq. 4, the cost, the motion,
 the info) and, in each of some two hundred NumPy operations, the conversion of a Python
-float operand into an array (docs/benchmarks.md, "The batched step").
+float operand into an array and a new array for every temporary (docs/benchmarks.md, "The
+fifth pass").
 
 :func:`compile_batched` runs one of those functions once on *traced arrays*: each holds a
 real array (so its shape and dtype are known, and every operation computes its real result)
@@ -12,10 +13,11 @@ and the name of the generated code's variable; their operators, NumPy's ufunc an
 function protocols and a recording namespace write down every NumPy operation the function
 makes, in its order.  What they wrote down becomes one Python function of the stage's
 inputs, with the configuration's numbers as constants, a Python float operand of a float64
-array as a 0-d float64 array (the same IEEE operation: a float64 scalar either way), and an
-operation written into its one use.  The same NumPy operations on the same values, so the
-same arrays bit for bit (``tests/test_batched_kernel.py`` compares every stage with its
-function, and the batched env with the single env).
+array as a 0-d float64 array (the same IEEE operation: a float64 scalar either way), and a
+temporary that is neither returned nor shared written into one of the function's buffers
+(:func:`_buffered`).  The same NumPy operations on the same values, so the same arrays bit
+for bit (``tests/test_batched_kernel.py`` steps the compiled batched env beside its
+uncompiled copy; ``tests/test_vector_env.py`` checks it against the single env).
 
 What needs a value (a test on an array, a reduction to a number, writing into an array the
 trace did not make) raises :class:`~omr_gym.kernel.Untraceable`, and the stage is its own
@@ -129,6 +131,7 @@ class _Tape:
             for a in _arrays(arguments):  # a result sharing memory with an argument: neither is written into
                 if any(np.may_share_memory(r, a.value) for r in parts if isinstance(a.value, np.ndarray)):
                     a.viewed = out.viewed = True
+                    out.borrowed = out.borrowed or a.borrowed
             if type(result) is tuple:
                 return tuple(out[k] for k in range(len(result)))
             return out
@@ -143,10 +146,15 @@ def _arrays(values: Any) -> Iterator[_Arr]:
             yield from _arrays(v)
 
 
-def _lent(arguments: Sequence[Any]) -> None:
-    """Mark the arrays passed to a kept call as shared: it may return them, or views of them, on other values."""
-    for a in _arrays(arguments):
+def _lent(arguments: Sequence[Any], result: Any) -> Any:
+    """A kept call's ``result``; its arguments marked shared: it may return them, or views of them, on other values."""
+    lent = list(_arrays(arguments))
+    for a in lent:
         a.viewed = True
+    if any(a.borrowed for a in lent):
+        for r in _arrays([result]):
+            r.borrowed = True
+    return result
 
 
 def _value(x: Any) -> Any:
@@ -199,11 +207,12 @@ def _method(name: str) -> Callable[..., Any]:
 class _Arr:
     """An array of the traced function: its real value, and the name of the generated code's variable."""
 
-    __slots__ = ("name", "tape", "value", "viewed")
+    __slots__ = ("borrowed", "name", "tape", "value", "viewed")
     __hash__ = None  # type: ignore[assignment]
 
-    def __init__(self, tape: _Tape, name: str, value: Any, viewed: bool = False) -> None:
+    def __init__(self, tape: _Tape, name: str, value: Any, viewed: bool = False, borrowed: bool = False) -> None:
         self.tape, self.name, self.value, self.viewed = tape, name, value, viewed
+        self.borrowed = borrowed  # (memory of) an input the caller lends: returned only as a copy
 
     __add__, __radd__ = _binary("+", np.add), _binary("+", np.add, True)
     __sub__, __rsub__ = _binary("-", np.subtract), _binary("-", np.subtract, True)
@@ -228,7 +237,7 @@ class _Arr:
     def __getitem__(self, index: Any) -> Any:
         self.viewed = True  # a view: the array is not written into after this
         out = self.tape.new(f"{self.name}[{self.tape.operand(index)}]", self.value[_value(index)])
-        out.viewed = True
+        out.viewed, out.borrowed = True, self.borrowed
         return out
 
     def __len__(self) -> int:
@@ -288,14 +297,12 @@ def _namespace(tape: _Tape) -> Namespace:
 
     def kept(function: Callable[..., Any]) -> Callable[..., Any]:  # a function the code calls, kept a call
         def record(*args: Any) -> Any:
-            _lent(args)
-            return tape.call(function, args, {}, function(*_value(list(args))))
+            return _lent(args, tape.call(function, args, {}, function(*_value(list(args)))))
 
         return record
 
     def lookup(function: Callable[[Any, Namespace], Any], s: Any) -> Any:  # function(s, NUMPY), kept a call
-        _lent([s])
-        return tape.call(function, [s, NUMPY], {}, function(_value(s), NUMPY))
+        return _lent([s], tape.call(function, [s, NUMPY], {}, function(_value(s), NUMPY)))
 
     def stack(values: Any) -> Any:  # NUMPY's: (N,) arrays as the columns of a new (N, k) array
         result = NUMPY.stack(_value(values))
@@ -315,14 +322,14 @@ def _namespace(tape: _Tape) -> Namespace:
     return Namespace(**{**own, "stack": stack, "take": take, "columns": kept(NUMPY.columns)}, lookup=lookup, kept=kept)
 
 
-def _leaves(tape: _Tape, like: Any, names: list[str]) -> Any:
+def _leaves(tape: _Tape, like: Any, names: list[str], borrowed: bool = False) -> Any:
     """Traced inputs shaped like ``like`` (arrays or nested tuples of them), named ``a0``, ``a1``, ... in order."""
     if isinstance(like, tuple):
-        values = tuple(_leaves(tape, item, names) for item in like)
+        values = tuple(_leaves(tape, item, names, borrowed) for item in like)
         return new_named(type(like), values) if hasattr(like, "_fields") else values
     name = f"a{len(names)}"
     names.append(name)
-    return _Arr(tape, name, like, viewed=True)
+    return _Arr(tape, name, like, viewed=True, borrowed=borrowed)
 
 
 def _written(tape: _Tape, value: Any) -> str:
@@ -334,10 +341,19 @@ def _written(tape: _Tape, value: Any) -> str:
         return inner if type(value) is tuple else f"{tape.constant(new_named)}({tape.constant(type(value))}, {inner})"
     if isinstance(value, np.ndarray):  # made fresh at every call by the function (np.zeros of a shape)
         return f"{tape.constant(value)}.copy()"
+    if isinstance(value, _Arr) and value.borrowed:  # the caller's array (or a view of it): a copy of its own
+        return f"{value.name}.copy()"
     return tape.operand(value)
 
 
-def compile_batched(function: Callable[..., Any], like: Sequence[Any], *, name: str) -> Callable[..., Any]:
+def compile_batched(
+    function: Callable[..., Any],
+    like: Sequence[Any],
+    *,
+    name: str,
+    own: Sequence[int] = (),
+    borrowed: Sequence[int] = (),
+) -> Callable[..., Any]:
     """``function`` traced on arrays like ``like``, compiled into one straight-line function.
 
     Args:
@@ -347,6 +363,11 @@ def compile_batched(function: Callable[..., Any], like: Sequence[Any], *, name: 
             the compiled function takes and ignores; the compiled function takes inputs of the
             same shapes and dtypes (the trace runs on these, so give typical values).
         name: the compiled function's name (in tracebacks).
+        own: positions in the returned tuple whose arrays the compiled function keeps in
+            buffers of its own, written again at its next call (the caller's state until
+            then); every other array it returns is new at every call.
+        borrowed: positions of inputs that may be such buffers: an array of theirs (or a
+            view of one) that the function returns is returned as a copy.
 
     Raises:
         Untraceable: the stage needs the values of its inputs (a test, a number, a write
@@ -357,9 +378,9 @@ def compile_batched(function: Callable[..., Any], like: Sequence[Any], *, name: 
     inputs = [
         None
         if item is None
-        else _leaves(tape, item, names)
+        else _leaves(tape, item, names, k in borrowed)
         if isinstance(item, tuple)
-        else _Arr(tape, f"i{k}", item, True)
+        else _Arr(tape, f"i{k}", item, True, k in borrowed)
         for k, item in enumerate(like)
     ]
     try:
@@ -369,7 +390,8 @@ def compile_batched(function: Callable[..., Any], like: Sequence[Any], *, name: 
         raise Untraceable(f"{name}: {error}") from None
     except Exception as error:  # NumPy or the code met a traced array where it needs a number
         raise Untraceable(f"{name}: {type(error).__name__}: {error}") from None
-    body = ["    " + line for line in _buffered(tape, f"return {_written(tape, result)}")]
+    kept = set(_VALUE.findall(" ".join(_written(tape, result[k]) for k in own)))
+    body = ["    " + line for line in _buffered(tape, f"return {_written(tape, result)}", kept)]
     used = set(_NAME.findall("\n".join(body)))
     lines = [f"def {name}({', '.join(f'i{k}' for k in range(len(like)))}):"]
     leaves = itertools.count()
@@ -391,13 +413,15 @@ _VALUE = re.compile(r"\bv\d+\b")
 _OUT_BY_NAME = frozenset({np.maximum, np.minimum, np.fmax, np.fmin})
 
 
-def _buffered(tape: _Tape, returned: str) -> list[str]:
+def _buffered(tape: _Tape, returned: str, kept: set[str]) -> list[str]:
     """The recorded lines and ``returned``, each array the stage only uses inside made in a buffer of its own.
 
     A ufunc's result that is not returned and shares no memory with another array is written
     into one of the compiled function's buffers (``out=``), free again after its last use:
     no allocation at every call, and a few buffers that stay in the cache.  What the stage
-    returns is a new array at every call, as the function's own.
+    returns is a new array at every call, as the function's own, but the arrays named in
+    ``kept`` (the outputs it keeps, ``compile_batched``'s ``own``), which a ufunc made and
+    nothing else returned shares: each in a buffer of its own that no other value uses.
     """
     uses = [_VALUE.findall(line.split(" = ", 1)[1]) for line in tape.lines]
     last: dict[str, int] = {}
@@ -405,6 +429,10 @@ def _buffered(tape: _Tape, returned: str) -> list[str]:
         for n in names:
             last[n] = i
     out_names = set(_VALUE.findall(returned))
+    counts: dict[str, int] = {}
+    for n in _VALUE.findall(returned):
+        counts[n] = counts.get(n, 0) + 1
+    kept = {n for n in kept if counts.get(n) == 1}  # returned once, inside the kept outputs only
     free: dict[tuple[str, tuple[int, ...]], list[str]] = {}
     held: dict[str, tuple[tuple[str, tuple[int, ...]], str]] = {}  # name -> (kind, buffer)
     lines = []
@@ -412,7 +440,9 @@ def _buffered(tape: _Tape, returned: str) -> list[str]:
         name = line.split(" = ", 1)[0]
         array, made, columns = tape.arrays[name], tape.ufuncs.get(name), tape.stacks.get(name)
         buffer = None
-        if (made or columns) and name in last and name not in out_names and not array.viewed:
+        if made is not None and name in kept and not array.viewed:  # kept until the next call: never freed
+            buffer = tape.constant(np.empty(array.value.shape, array.value.dtype))
+        elif (made or columns) and name in last and name not in out_names and not array.viewed:
             value = array.value
             kind = (value.dtype.str, value.shape)
             pool = free.setdefault(kind, [])
@@ -443,7 +473,9 @@ def batched_law(
     ``law(state)`` gives the law (:func:`~omr_gym.dynamics.evaluate_law`), the largest feasible
     u_R, the observation (``low`` and ``high`` its bounds) and the episode end
     (:func:`~omr_gym.closed_loop.episode_end`): ``(ev, u_feasible, obs, off_path, path_end)``,
-    on the paper's robot (whose measured state is the true one).  ``state`` is a typical
+    on the paper's robot (whose measured state is the true one).  ``ev``'s arrays are the
+    compiled law's own, written again at its next call (the env's state until its next
+    step); the others are new at every call.  ``state`` is a typical
     input (the trace runs on it).  The t(s) look-up stays a call where it does not trace.
 
     Raises:
@@ -451,9 +483,9 @@ def batched_law(
     """
     law = functools.partial(_law, config, low, high)
     try:
-        return compile_batched(lambda xp, s: law(traced_path(path, xp), s, xp), [state], name="law")
+        return compile_batched(lambda xp, s: law(traced_path(path, xp), s, xp), [state], name="law", own=(0,))
     except Untraceable:
-        return compile_batched(lambda xp, s: law(traced_path(path, xp, True), s, xp), [state], name="law")
+        return compile_batched(lambda xp, s: law(traced_path(path, xp, True), s, xp), [state], name="law", own=(0,))
 
 
 def batched_step(
@@ -463,7 +495,8 @@ def batched_step(
 
     ``step(state, u_R, ev)`` gives ``(cost, moved, step_keys, reward)``: :func:`~omr_gym.cost.stage_cost`,
     :func:`~omr_gym.dynamics.advance` with ``saturation`` (a call in the compiled code) and
-    :func:`~omr_gym.info.step_info`.  It does not depend on the path.
+    :func:`~omr_gym.info.step_info`.  It does not depend on the path.  ``ev`` may be a
+    compiled law's own arrays: none of them is returned but as a copy.
     """
     drive = ideal_drive(config.robot)
 
@@ -472,7 +505,7 @@ def batched_step(
         moved = advance(s, u, e.law, config, None if saturation is None else xp.kept(saturation), drive, xp)
         return cost, moved, step_info(u, e, moved, cost, xp), -cost.total
 
-    return compile_batched(step, [state, u_R, ev], name="step")
+    return compile_batched(step, [state, u_R, ev], name="step", borrowed=(2,))
 
 
 def _law(

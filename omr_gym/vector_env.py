@@ -13,7 +13,9 @@ It calls the same functions as the single env (:func:`omr_gym.scenarios.initial_
 :func:`omr_gym.saturation.saturate`), on arrays of shape
 (N,) instead of floats, so sub-env i seeded with ``seed + i`` follows
 ``gym.make("OMRPathFollow-v0", ...).reset(seed=seed + i)`` step for step (to rounding, 1e-12
-in the tests).
+in the tests).  On the paper's robots it runs them compiled for its N sub-envs
+(:mod:`omr_gym.batched_kernel`: the same NumPy operations written out in one function, so
+the same arrays bit for bit): the step always, the law where one path serves every sub-env.
 
 Autoreset (``autoreset_mode``, also in ``metadata["autoreset_mode"]``), Gymnasium's three modes:
 

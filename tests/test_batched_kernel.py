@@ -265,6 +265,30 @@ def test_many_temporaries_share_few_buffers_and_stay_right():
         assert_same(compiled(a), f(NUMPY, a))
 
 
+def test_kept_outputs_are_the_functions_own_and_a_borrowing_function_returns_copies():
+    def law(xp, a):
+        shared = a - 1.0  # kept and returned beside: new at every call
+        return (a * 2.0 + 1.0, xp.sin(a), shared), shared
+
+    compiled = compile_batched(law, [values()], name="law", own=(0,))
+    first = compiled(values(1))
+    kept = [x.copy() for x in first[0]]
+    second = compiled(values(2))
+    assert all(x is y for x, y in zip(first[0][:2], second[0][:2], strict=True))  # written again in place
+    assert_same(second, law(NUMPY, values(2)))
+    assert first[1] is not second[1] and first[1].tobytes() == (values(1) - 1.0).tobytes()
+    assert first[0][2] is first[1]
+    assert any(x.tobytes() != y.tobytes() for x, y in zip(kept, second[0], strict=True))
+
+    def step(xp, pair, b):
+        return pair[0], pair[1][1:], pair[0] * b  # an input and a view of one, returned
+
+    borrowing = compile_batched(step, [second[0], values()], name="step", borrowed=(0,))
+    out = borrowing(second[0], values(3))
+    assert_same(out, step(NUMPY, second[0], values(3)))
+    assert not any(np.shares_memory(x, y) for x in out[:2] for y in second[0])
+
+
 def test_a_users_path_is_not_traced():
     class Mine(Circle):
         pass
