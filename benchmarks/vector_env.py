@@ -1,6 +1,6 @@
 """Env-steps per second of the batched env against SB3's DummyVecEnv over single envs.
 
-    python benchmarks/vector_env.py [--num-envs 256] [--steps 200] [--repeats 5]
+    python benchmarks/vector_env.py [--num-envs 256] [--steps 200] [--repeats 5] [--perturbation realistic]
 
 Both run the paper preset (figure eight, clip saturation) with the same random actions in
 [0, 0.4] m/s, interleaved in each repeat so that both see the same machine load.  An
@@ -22,6 +22,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import omr_gym  # noqa: F401  (registers the env)
 from harness.cli import Parser, positive_int
+from omr_gym.perturbation import PerturbationPreset
 from omr_gym.sb3 import SB3VecEnv
 
 
@@ -38,9 +39,17 @@ def main() -> None:
     parser.add_argument("--steps", type=positive_int, default=200, help="batched steps per repeat (default: 200)")
     parser.add_argument("--repeats", type=positive_int, default=5, help="interleaved repeats (default: 5)")
     parser.add_argument("--observation", default="errors", help="observation variant (default: errors)")
+    parser.add_argument(
+        "--perturbation",
+        default=None,
+        choices=[p.value for p in PerturbationPreset],
+        help="a perturbation preset for both envs (default: the paper's robot)",
+    )
     args = parser.parse_args()
     n = args.num_envs
     kwargs = {"observation": args.observation}
+    if args.perturbation is not None:
+        kwargs["perturbation"] = args.perturbation
 
     batched = gym.make_vec(
         "OMRPathFollow-v0", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="same-step", **kwargs
@@ -69,7 +78,7 @@ def main() -> None:
     base = rates["DummyVecEnv over single envs"]
     print(
         f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
-        f"N = {n}, observation = {args.observation}"
+        f"N = {n}, observation = {args.observation}, perturbation = {args.perturbation}"
     )
     print(f"{'env':40s} {'env-steps/s (median)':>22s} {'ratio to DummyVecEnv':>22s}")
     for name, values in rates.items():
