@@ -494,18 +494,22 @@ def batched_step(
     """A step of the paper's robots from ``state`` with u_R where the law is ``ev``, compiled for arrays like these.
 
     ``step(state, u_R, ev)`` gives ``(cost, moved, step_keys, reward)``: :func:`~omr_gym.cost.stage_cost`,
-    :func:`~omr_gym.dynamics.advance` with ``saturation`` (a call in the compiled code) and
+    :func:`~omr_gym.dynamics.advance` with ``saturation`` (traced through, or a call in the compiled code) and
     :func:`~omr_gym.info.step_info`.  It does not depend on the path.  ``ev`` may be a
     compiled law's own arrays: none of them is returned but as a copy.
     """
     drive = ideal_drive(config.robot)
 
-    def step(xp: Namespace, s: State, u: Any, e: LawEvaluation) -> tuple[Any, ...]:
+    def step(xp: Namespace, s: State, u: Any, e: LawEvaluation, kept: bool) -> tuple[Any, ...]:
         cost = stage_cost(config, e, u, xp, None)
-        moved = advance(s, u, e.law, config, None if saturation is None else xp.kept(saturation), drive, xp)
+        strategy = xp.kept(saturation) if kept and saturation is not None else saturation
+        moved = advance(s, u, e.law, config, strategy, drive, xp)
         return cost, moved, step_info(u, e, moved, cost, xp), -cost.total
 
-    return compile_batched(step, [state, u_R, ev], name="step", borrowed=(2,))
+    try:  # the strategy traced through (clip and scale are NumPy operations), else kept a call
+        return compile_batched(functools.partial(step, kept=False), [state, u_R, ev], name="step", borrowed=(2,))
+    except Untraceable:
+        return compile_batched(functools.partial(step, kept=True), [state, u_R, ev], name="step", borrowed=(2,))
 
 
 def _law(
