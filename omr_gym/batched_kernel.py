@@ -43,7 +43,7 @@ from omr_gym.control_law import max_feasible_speed
 from omr_gym.cost import stage_cost
 from omr_gym.dynamics import LawEvaluation, SaturationFn, State, advance, evaluate_law, ideal_drive
 from omr_gym.info import step_info
-from omr_gym.kernel import Untraceable, _unpacking, traced_path
+from omr_gym.kernel import Untraceable, _unpacking, constant_name, traced_path
 from omr_gym.observation import observe
 from omr_gym.paths import Path
 
@@ -81,12 +81,7 @@ class _Tape:
         return out
 
     def constant(self, value: Any) -> str:
-        for name, known in self.constants.items():
-            if known is value:
-                return name
-        name = f"_k{len(self.constants)}"
-        self.constants[name] = value
-        return name
+        return constant_name(self.constants, value)
 
     def number(self, value: float) -> str:
         """A float as a 0-d float64 array: a ufunc converts a Python float operand at every call (~0.3 us)."""

@@ -49,7 +49,7 @@ from omr_gym.info import EpisodeEnd, nominal_step_info
 from omr_gym.observation import observe
 from omr_gym.paths import FunctionOrientation, Path
 
-__all__ = ["Stages", "Untraceable", "compile_stage", "env_stages", "traced_path"]
+__all__ = ["Stages", "Untraceable", "compile_stage", "constant_name", "env_stages", "traced_path"]
 
 
 _FLOAT64, _FLOAT32 = np.dtype(float), np.dtype(np.float32)
@@ -96,12 +96,7 @@ class _Tape:
         return self.constant(value)
 
     def constant(self, value: Any) -> str:
-        for name, known in self.constants.items():
-            if known is value:
-                return name
-        name = f"_k{len(self.constants)}"
-        self.constants[name] = value
-        return name
+        return constant_name(self.constants, value)
 
     def decide(self, condition: _Sym) -> bool:
         if self.taken < len(self.decisions):
@@ -110,6 +105,16 @@ class _Tape:
             self.lines.append(f"#if {condition.name} {choice}")
             return choice
         raise _Branch(condition.name)
+
+
+def constant_name(constants: dict[str, Any], value: Any) -> str:
+    """The generated code's global name of ``value`` (the same object, the same name), added to ``constants``."""
+    for name, known in constants.items():
+        if known is value:
+            return name
+    name = f"_k{len(constants)}"
+    constants[name] = value
+    return name
 
 
 def _binary(symbol: str, reflected: bool = False) -> Callable[[_Sym, Any], _Sym]:

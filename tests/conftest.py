@@ -27,6 +27,20 @@ if os.environ.get("CI"):
     settings.load_profile("ci")
 
 
+#: Configurations of the paper's robot on one path whose every stage the kernels compile (strategies,
+#: integrators, observations, action scales, paths, orientations, the wheel penalty): the
+#: configurations test_kernel.py and test_batched_kernel.py both check, each adding its own.
+STAGE_CONFIGS = [
+    {},
+    {"saturation": "scale"},
+    {"saturation": "priority", "priority_share": 0.25},
+    {"saturation": "none"},
+    {"integrator": "exact", "observation": "extended", "action_scale": "unit"},
+    {"path": "circle:0.5", "wheel_penalty": 2.0},
+    {"path": "line", "theta_d": "tangent"},
+]
+
+
 @pytest.fixture(autouse=True)
 def _environment_restored() -> Iterator[None]:
     """Each test leaves os.environ as it found it: a variable set by code under test (e.g. a

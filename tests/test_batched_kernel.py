@@ -15,6 +15,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import STAGE_CONFIGS
 
 from omr_gym import ENV_ID
 from omr_gym.backend import NUMPY
@@ -26,16 +27,7 @@ from omr_gym.paths import Circle, FunctionOrientation
 N = 16
 
 #: Configurations whose step and law are compiled (one path for every sub-env, the paper's robot).
-COMPILED = [
-    {},
-    {"saturation": "scale"},
-    {"saturation": "priority", "priority_share": 0.25},
-    {"saturation": "none"},
-    {"integrator": "exact", "observation": "extended", "action_scale": "unit"},
-    {"path": "circle:0.5", "wheel_penalty": 2.0},
-    {"path": "line", "theta_d": "tangent"},
-    {"u_ref": 0.3, "max_distance": 0.25},
-]
+COMPILED = [*STAGE_CONFIGS, {"u_ref": 0.3, "max_distance": 0.25}]
 
 #: Configurations whose step is compiled but not the law: no one path for all, or a path that does not trace.
 STEP_ONLY = [

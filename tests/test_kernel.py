@@ -17,6 +17,7 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import STAGE_CONFIGS
 
 from omr_gym import ENV_ID
 from omr_gym.backend import MATH
@@ -29,17 +30,7 @@ from omr_gym.kernel import MAX_TESTS, Untraceable, compile_stage, env_stages
 from omr_gym.observation import observe
 from omr_gym.paths import Circle, FigureEight, FunctionOrientation
 
-CONFIGS = [
-    {},
-    {"saturation": "scale"},
-    {"saturation": "priority", "priority_share": 0.25},
-    {"saturation": "none"},
-    {"integrator": "exact", "observation": "extended", "action_scale": "unit"},
-    {"path": "circle:0.5", "wheel_penalty": 2.0},
-    {"path": "line", "theta_d": "tangent"},
-    {"path": "random"},
-    {"perturbation": "realistic"},
-]
+CONFIGS = [*STAGE_CONFIGS, {"path": "random"}, {"perturbation": "realistic"}]
 
 
 def same(a, b) -> bool:
