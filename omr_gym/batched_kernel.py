@@ -273,6 +273,7 @@ class _Arr:
         if not isinstance(result, np.ndarray) or (result.dtype, result.shape) != (target.dtype, target.shape):
             raise Untraceable(f"{ufunc.__name__} writes a result of another type into out")
         target.name, target.value = traced.name, traced.value
+        tape.arrays[traced.name] = target  # (what later code does with it is marked on the array it holds)
         return target
 
     def __array_function__(self, func: Any, types: Any, args: Any, kwargs: Any) -> Any:

@@ -203,6 +203,20 @@ def test_an_array_written_in_place_is_recorded():
     assert_same(compiled(a), f(NUMPY, a))
 
 
+def test_a_view_of_an_array_written_in_place_keeps_it_out_of_the_buffers():
+    def f(xp, a):
+        b = a * 2.0
+        np.maximum(b, 0.5, out=b)
+        head = b[:3]  # a view of what the second name holds, returned
+        return head, (a + 1.0) * 3.0  # later temporaries must not be written where head lives
+
+    compiled = compile_batched(f, [values()], name="f")
+    first = compiled(values(5))
+    snapshot = first[0].copy()
+    assert_same(compiled(values(6)), f(NUMPY, values(6)))
+    assert first[0].tobytes() == snapshot.tobytes()
+
+
 @pytest.mark.parametrize(
     "function",
     [
