@@ -12,25 +12,15 @@ as many steps per second as Pendulum-v1 (ratio >= 1.0).  The perturbed step
 from __future__ import annotations
 
 import argparse
+import functools
 import platform
-import statistics
-import time
 
 import gymnasium as gym
 import numpy as np
 
 import omr_gym  # noqa: F401  (registers the env)
 from harness.cli import Parser, positive_int
-
-
-def steps_per_second(env: gym.Env, action: np.ndarray, steps: int) -> float:
-    env.reset(seed=0)
-    start = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            env.reset()
-    return steps / (time.perf_counter() - start)
+from harness.timing import interleaved, medians, steps_per_second
 
 
 def main() -> None:
@@ -51,17 +41,13 @@ def main() -> None:
             np.array([0.2], dtype=np.float32),
         ),
     }
-    rates: dict[str, list[float]] = {name: [] for name in cases}
-    for _ in range(args.repeats):
-        for name, (env, action) in cases.items():
-            rates[name].append(steps_per_second(env, action, args.steps))
+    measures = {name: functools.partial(steps_per_second, env, a, args.steps) for name, (env, a) in cases.items()}
+    rates = interleaved(measures, args.repeats)
 
-    base = rates["Pendulum-v1"]
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
     print(f"{'env':42s} {'steps/s (median)':>18s} {'ratio to Pendulum-v1':>22s}")
-    for name, values in rates.items():
-        ratio = statistics.median(v / b for v, b in zip(values, base, strict=True))
-        print(f"{name:42s} {statistics.median(values):18,.0f} {ratio:22.2f}")
+    for name, (rate, ratio) in medians(rates, "Pendulum-v1").items():
+        print(f"{name:42s} {rate:18,.0f} {ratio:22.2f}")
 
 
 if __name__ == "__main__":

@@ -22,10 +22,9 @@ a step that differs from the env's.  It bounds what is left to gain for the sing
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import platform
-import statistics
-import time
 from typing import Any
 
 import gymnasium as gym
@@ -33,6 +32,7 @@ import numpy as np
 
 import omr_gym  # noqa: F401  (registers the env)
 from harness.cli import Parser, positive_int
+from harness.timing import interleaved, medians, steps_per_second
 from omr_gym.closed_loop import STANDSTILL_FRACTION, STANDSTILL_STEPS, warn_standstill
 from omr_gym.cost import SATURATION_TOLERANCE
 from omr_gym.env import OMRPathFollowEnv
@@ -215,16 +215,6 @@ def check(steps: int) -> None:
             flat.reset(seed=n)
 
 
-def steps_per_second(env: gym.Env, action: np.ndarray, steps: int) -> float:
-    env.reset(seed=0)
-    start = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            env.reset()
-    return steps / (time.perf_counter() - start)
-
-
 def main() -> None:
     parser = Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=positive_int, default=10000, help="steps per env and repeat (default: 10000)")
@@ -238,17 +228,13 @@ def main() -> None:
         "OMRPathFollow-v0 (paper preset)": (gym.make("OMRPathFollow-v0"), action),
         "the same step written out flat": (wrapped(FlatStep()), action),
     }
-    rates: dict[str, list[float]] = {name: [] for name in cases}
-    for _ in range(args.repeats):
-        for name, (env, a) in cases.items():
-            rates[name].append(steps_per_second(env, a, args.steps))
-    base = rates["Pendulum-v1"]
+    measures = {name: functools.partial(steps_per_second, env, a, args.steps) for name, (env, a) in cases.items()}
+    rates = interleaved(measures, args.repeats)
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
     print(f"checked: {args.check_steps} steps equal to the env's, bit for bit")
     print(f"{'env':36s} {'steps/s (median)':>18s} {'ratio to Pendulum-v1':>22s}")
-    for name, values in rates.items():
-        ratio = statistics.median(v / p for v, p in zip(values, base, strict=True))
-        print(f"{name:36s} {statistics.median(values):18,.0f} {ratio:22.2f}")
+    for name, (rate, ratio) in medians(rates, "Pendulum-v1").items():
+        print(f"{name:36s} {rate:18,.0f} {ratio:22.2f}")
 
 
 if __name__ == "__main__":

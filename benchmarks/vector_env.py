@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import statistics
 import time
 
 import gymnasium as gym
@@ -22,6 +21,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import omr_gym  # noqa: F401  (registers the env)
 from harness.cli import Parser, positive_int
+from harness.timing import medians
 from omr_gym.perturbation import PerturbationPreset
 from omr_gym.sb3 import SB3VecEnv
 
@@ -75,15 +75,13 @@ def main() -> None:
         for name, step in cases.items():
             rates[name].append(rate(step, actions))
 
-    base = rates["DummyVecEnv over single envs"]
     print(
         f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
         f"N = {n}, observation = {args.observation}, perturbation = {args.perturbation}"
     )
     print(f"{'env':40s} {'env-steps/s (median)':>22s} {'ratio to DummyVecEnv':>22s}")
-    for name, values in rates.items():
-        ratio = statistics.median(v / b for v, b in zip(values, base, strict=True))
-        print(f"{name:40s} {statistics.median(values):22,.0f} {ratio:22.1f}")
+    for name, (median, ratio) in medians(rates, "DummyVecEnv over single envs").items():
+        print(f"{name:40s} {median:22,.0f} {ratio:22.1f}")
 
 
 if __name__ == "__main__":
